@@ -1,0 +1,31 @@
+"""The world model: planner, state features ``f``, reward ``g``, collision check and uncertainty.
+
+Written once, array-API generic and batched over leading dimensions: the environments call it with
+numpy arrays (batch of one), the learner with torch tensors (batch x horizon).
+"""
+
+from sb3_irp.world.collision import boxes_overlap, ego_collides
+from sb3_irp.world.features import features
+from sb3_irp.world.layout import WorldSpec
+from sb3_irp.world.planner import Plan, action_from_goal, advance, evaluate, goal_from_action, plan, quintic_coefficients
+from sb3_irp.world.reward import is_offroad, reward
+from sb3_irp.world.uncertainty import inflate_size, inflate_world, propagate_covariance
+
+__all__ = [
+    "Plan",
+    "WorldSpec",
+    "action_from_goal",
+    "advance",
+    "boxes_overlap",
+    "ego_collides",
+    "evaluate",
+    "features",
+    "goal_from_action",
+    "inflate_size",
+    "inflate_world",
+    "is_offroad",
+    "plan",
+    "propagate_covariance",
+    "quintic_coefficients",
+    "reward",
+]

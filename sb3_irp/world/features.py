@@ -1,0 +1,72 @@
+"""The state-feature map ``f`` (paper Sec. 4, State): world arrays -> observation vector.
+
+Ego features (9): ``d, d_dot, d_ddot, s_dot, s_ddot, heading, v_speed_limit, l, w``.
+Per slot (8): ``s - s_ego, d - d_ego, heading, l, w, v_s - s_dot_ego, v_d, present``; the ``present``
+flag is 1 for a real participant and every feature of an empty slot is 0, so a network can tell an
+empty slot from a car at the ego's position. All features are divided by the fixed scales of
+:class:`~sb3_irp.world.layout.FeatureScales` and clipped to ``[-clip, clip]``. ``l, w`` are whatever
+the arrays hold: Minkowski-inflated sizes when the caller inflated them (IRP+UP).
+"""
+
+from __future__ import annotations
+
+from sb3_irp.world._xp import Array, namespace
+from sb3_irp.world.layout import (
+    EGO_D,
+    EGO_D_DDOT,
+    EGO_D_DOT,
+    EGO_HEADING,
+    EGO_LENGTH,
+    EGO_S,
+    EGO_S_DDOT,
+    EGO_S_DOT,
+    EGO_WIDTH,
+    OTH_D,
+    OTH_HEADING,
+    OTH_LENGTH,
+    OTH_S,
+    OTH_V_D,
+    OTH_V_S,
+    OTH_WIDTH,
+    ROAD_SPEED_LIMIT,
+    WorldSpec,
+)
+
+
+def features(ego: Array, others: Array, mask: Array, road: Array, spec: WorldSpec) -> Array:
+    """Observation ``[..., 9 + 8 K]`` from ego ``[..., 9]``, others at one step ``[..., K, 7]``,
+    mask ``[..., K]`` and road ``[..., 6]``."""
+    xp = namespace(ego, others, mask, road)
+    sc = spec.scales
+    ego_f = xp.stack(
+        xp.broadcast_arrays(
+            ego[..., EGO_D] / sc.position_d,
+            ego[..., EGO_D_DOT] / sc.lateral_velocity,
+            ego[..., EGO_D_DDOT] / sc.acceleration,
+            ego[..., EGO_S_DOT] / sc.velocity,
+            ego[..., EGO_S_DDOT] / sc.acceleration,
+            ego[..., EGO_HEADING] / sc.heading,
+            road[..., ROAD_SPEED_LIMIT] / sc.speed_limit,
+            ego[..., EGO_LENGTH] / sc.length,
+            ego[..., EGO_WIDTH] / sc.width,
+        ),
+        axis=-1,
+    )
+    e = ego[..., None, :]
+    m = xp.astype(mask, others.dtype)
+    oth_f = xp.stack(
+        [
+            (others[..., OTH_S] - e[..., EGO_S]) / sc.position_s,
+            (others[..., OTH_D] - e[..., EGO_D]) / sc.position_d,
+            others[..., OTH_HEADING] / sc.heading,
+            others[..., OTH_LENGTH] / sc.length,
+            others[..., OTH_WIDTH] / sc.width,
+            (others[..., OTH_V_S] - e[..., EGO_S_DOT]) / sc.velocity,
+            others[..., OTH_V_D] / sc.lateral_velocity,
+            xp.ones_like(m),
+        ],
+        axis=-1,
+    ) * m[..., None]
+    oth_f = xp.reshape(oth_f, (*oth_f.shape[:-2], oth_f.shape[-2] * oth_f.shape[-1]))
+    ego_f = xp.broadcast_to(ego_f, (*oth_f.shape[:-1], ego_f.shape[-1]))
+    return xp.clip(xp.concat([ego_f, oth_f], axis=-1), -sc.clip, sc.clip)

@@ -1,0 +1,57 @@
+"""Uncertainty propagation (paper Eq. up_1) and the Minkowski inflation of boxes.
+
+Covariances follow ``Sigma_{k+1} = F Sigma_k F^T + Q`` (Kalman predict, no measurement update);
+with the constant ``F`` and ``Q`` of :class:`~sb3_irp.world.layout.UncertaintyModel` the sequence
+is state-independent and precomputed by :meth:`WorldSpec.covariances`.
+
+The Minkowski sum of a box (axes ``u``, ``n``) and the confidence ellipse
+``{x : x^T P^{-1} x <= k^2}`` (``P`` the ``(s, d)`` block of ``Sigma``) is contained in the box whose
+half-extents grow by the ellipse's support ``k sqrt(u^T P u)`` along ``u`` and ``k sqrt(n^T P n)``
+along ``n``; this is the tightest enclosing box with the vehicle's axes.
+"""
+
+from __future__ import annotations
+
+from sb3_irp.world._xp import Array, namespace, replace_fields
+from sb3_irp.world.layout import (
+    EGO_HEADING,
+    EGO_LENGTH,
+    EGO_WIDTH,
+    OTH_HEADING,
+    OTH_LENGTH,
+    OTH_WIDTH,
+)
+
+
+def propagate_covariance(sigma0: Array, F: Array, Q: Array, steps: int) -> Array:
+    """``[steps + 1, n, n]`` covariances ``Sigma_0 .. Sigma_steps`` (reference implementation)."""
+    xp = namespace(sigma0, F, Q)
+    out = [sigma0]
+    for _ in range(steps):
+        out.append(F @ out[-1] @ xp.matrix_transpose(F) + Q)
+    return xp.stack(out, axis=0)
+
+
+def inflate_size(length: Array, width: Array, heading: Array, cov: Array, k_sigma: float) -> tuple[Array, Array]:
+    """Length and width grown by ``2 k sqrt(u^T P u)`` along each box axis; ``cov [..., >=2, >=2]``."""
+    xp = namespace(length, heading)
+    cov = xp.asarray(cov, dtype=length.dtype, device=getattr(length, "device", None))
+    c, s = xp.cos(heading), xp.sin(heading)
+    pss, psd, pdd = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    var_u = c * c * pss + 2.0 * c * s * psd + s * s * pdd
+    var_n = s * s * pss - 2.0 * c * s * psd + c * c * pdd
+    return length + 2.0 * k_sigma * xp.sqrt(var_u), width + 2.0 * k_sigma * xp.sqrt(var_n)
+
+
+def inflate_world(ego: Array, others: Array, ego_cov: Array, others_cov: Array, k_sigma: float) -> tuple[Array, Array]:
+    """Ego ``[..., 9]`` and others ``[..., K, 7]`` with Minkowski-inflated length and width.
+
+    ``ego_cov`` broadcasts to ``[..., 4, 4]`` and ``others_cov`` to ``[..., K, 4, 4]``.
+    """
+    xp = namespace(ego, others)
+    el, ew = inflate_size(ego[..., EGO_LENGTH], ego[..., EGO_WIDTH], ego[..., EGO_HEADING], ego_cov, k_sigma)
+    ol, ow = inflate_size(others[..., OTH_LENGTH], others[..., OTH_WIDTH], others[..., OTH_HEADING], others_cov, k_sigma)
+    return (
+        replace_fields(ego, {EGO_LENGTH: el, EGO_WIDTH: ew}, xp),
+        replace_fields(others, {OTH_LENGTH: ol, OTH_WIDTH: ow}, xp),
+    )
