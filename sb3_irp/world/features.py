@@ -54,19 +54,22 @@ def features(ego: Array, others: Array, mask: Array, road: Array, spec: WorldSpe
     )
     e = ego[..., None, :]
     m = xp.astype(mask, others.dtype)
-    oth_f = xp.stack(
-        [
-            (others[..., OTH_S] - e[..., EGO_S]) / sc.position_s,
-            (others[..., OTH_D] - e[..., EGO_D]) / sc.position_d,
-            others[..., OTH_HEADING] / sc.heading,
-            others[..., OTH_LENGTH] / sc.length,
-            others[..., OTH_WIDTH] / sc.width,
-            (others[..., OTH_V_S] - e[..., EGO_S_DOT]) / sc.velocity,
-            others[..., OTH_V_D] / sc.lateral_velocity,
-            xp.ones_like(m),
-        ],
-        axis=-1,
-    ) * m[..., None]
+    oth_f = (
+        xp.stack(
+            [
+                (others[..., OTH_S] - e[..., EGO_S]) / sc.position_s,
+                (others[..., OTH_D] - e[..., EGO_D]) / sc.position_d,
+                others[..., OTH_HEADING] / sc.heading,
+                others[..., OTH_LENGTH] / sc.length,
+                others[..., OTH_WIDTH] / sc.width,
+                (others[..., OTH_V_S] - e[..., EGO_S_DOT]) / sc.velocity,
+                others[..., OTH_V_D] / sc.lateral_velocity,
+                xp.ones_like(m),
+            ],
+            axis=-1,
+        )
+        * m[..., None]
+    )
     oth_f = xp.reshape(oth_f, (*oth_f.shape[:-2], oth_f.shape[-2] * oth_f.shape[-1]))
     ego_f = xp.broadcast_to(ego_f, (*oth_f.shape[:-1], ego_f.shape[-1]))
     return xp.clip(xp.concat([ego_f, oth_f], axis=-1), -sc.clip, sc.clip)

@@ -94,7 +94,7 @@ def evaluate(p: Plan, tau: Array) -> Array:
     extra = tau - tc  # >= 0, time spent past T
     past = tau > p.T
     out = []
-    for c, is_lateral in ((p.lon, False), (p.lat, True)):
+    for c in (p.lon, p.lat):
         pos, vel, acc, jerk = _poly(c, tc, xp)
         pos = pos + vel * extra  # lateral end velocity is 0 by construction
         zero = xp.zeros_like(acc)

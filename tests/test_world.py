@@ -1,0 +1,293 @@
+"""World model against slow, obvious references (numpy solves, shapely polygons, loops)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.polynomial.polynomial as P
+import pytest
+import torch
+from shapely.geometry import Polygon
+
+from sb3_irp.world import (
+    action_from_goal,
+    advance,
+    boxes_overlap,
+    evaluate,
+    features,
+    goal_from_action,
+    inflate_size,
+    plan,
+    reward,
+)
+from sb3_irp.world import layout as L
+from sb3_irp.world.layout import WorldSpec
+
+SPEC = WorldSpec()
+
+
+def random_ego(rng: np.random.Generator, n: int) -> np.ndarray:
+    ego = np.zeros((n, L.EGO_DIM))
+    ego[:, L.EGO_S] = rng.uniform(0, 200, n)
+    ego[:, L.EGO_D] = rng.uniform(-3, 3, n)
+    ego[:, L.EGO_D_DOT] = rng.uniform(-1, 1, n)
+    ego[:, L.EGO_D_DDOT] = rng.uniform(-1, 1, n)
+    ego[:, L.EGO_S_DOT] = rng.uniform(0, 15, n)
+    ego[:, L.EGO_S_DDOT] = rng.uniform(-2, 2, n)
+    ego[:, L.EGO_HEADING] = rng.uniform(-0.3, 0.3, n)
+    ego[:, L.EGO_LENGTH] = 5.0
+    ego[:, L.EGO_WIDTH] = 2.0
+    return ego
+
+
+def reference_quintic(x0, v0, a0, xT, vT, aT, T) -> np.ndarray:
+    """Solve the 6x6 boundary-value system directly."""
+    A = np.array(
+        [
+            [1, 0, 0, 0, 0, 0],
+            [0, 1, 0, 0, 0, 0],
+            [0, 0, 2, 0, 0, 0],
+            [1, T, T**2, T**3, T**4, T**5],
+            [0, 1, 2 * T, 3 * T**2, 4 * T**3, 5 * T**4],
+            [0, 0, 2, 6 * T, 12 * T**2, 20 * T**3],
+        ]
+    )
+    return np.linalg.solve(A, np.array([x0, v0, a0, xT, vT, aT]))
+
+
+def test_planner_matches_linear_solve_and_hits_boundaries():
+    rng = np.random.default_rng(0)
+    n = 200
+    ego = random_ego(rng, n)
+    goal = goal_from_action(rng.uniform(-1, 1, (n, 4)), ego, SPEC)
+    p = plan(ego, goal)
+    for i in range(n):
+        T = goal[i, L.G_T]
+        ref_lon = reference_quintic(*ego[i, [L.EGO_S, L.EGO_S_DOT, L.EGO_S_DDOT]], goal[i, L.G_S], goal[i, L.G_S_DOT], 0.0, T)
+        ref_lat = reference_quintic(*ego[i, [L.EGO_D, L.EGO_D_DOT, L.EGO_D_DDOT]], goal[i, L.G_D], 0.0, 0.0, T)
+        np.testing.assert_allclose(p.lon[i], ref_lon, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(p.lat[i], ref_lat, rtol=1e-9, atol=1e-9)
+    start = evaluate(p, np.zeros(n))
+    end = evaluate(p, goal[:, L.G_T])
+    np.testing.assert_allclose(
+        start[:, [L.P_S, L.P_S_DOT, L.P_S_DDOT]], ego[:, [L.EGO_S, L.EGO_S_DOT, L.EGO_S_DDOT]], atol=1e-6
+    )
+    np.testing.assert_allclose(
+        start[:, [L.P_D, L.P_D_DOT, L.P_D_DDOT]], ego[:, [L.EGO_D, L.EGO_D_DOT, L.EGO_D_DDOT]], atol=1e-6
+    )
+    np.testing.assert_allclose(end[:, L.P_S], goal[:, L.G_S], atol=1e-6)
+    np.testing.assert_allclose(end[:, L.P_S_DOT], goal[:, L.G_S_DOT], atol=1e-6)
+    np.testing.assert_allclose(end[:, L.P_D], goal[:, L.G_D], atol=1e-6)
+    np.testing.assert_allclose(end[:, [L.P_S_DDOT, L.P_D_DOT, L.P_D_DDOT]], 0.0, atol=1e-6)
+
+
+def squared_jerk(coeffs: np.ndarray, T: float, n: int = 4001) -> float:
+    t = np.linspace(0.0, T, n)
+    jerk = np.polyval(np.polyder(coeffs[::-1], 3), t)
+    return float(np.trapezoid(jerk**2, t))
+
+
+def test_quintic_is_jerk_optimal():
+    """Adding any polynomial with zero boundary values (pos/vel/acc at 0 and T) adds jerk."""
+    rng = np.random.default_rng(1)
+    ego = random_ego(rng, 20)
+    goal = goal_from_action(rng.uniform(-1, 1, (20, 4)), ego, SPEC)
+    p = plan(ego, goal)
+    for i in range(20):
+        T = float(goal[i, L.G_T])
+        for c in (p.lon[i], p.lat[i]):
+            base = squared_jerk(c, T)
+            for _ in range(3):
+                # t^3 (T - t)^3 * (a + b t) vanishes with its first two derivatives at 0 and T
+                bump = P.polymul(P.polymul([0, 0, 0, 1], P.polypow([T, -1], 3)), rng.normal(size=2))
+                bump = bump * rng.uniform(0.01, 0.1)  # ascending coefficients, degree 7
+                for t in (0.0, T):
+                    np.testing.assert_allclose([P.polyval(t, P.polyder(bump, m)) for m in range(3)], 0.0, atol=1e-9)
+                perturbed = np.pad(c, (0, 2)) + bump
+                assert squared_jerk(perturbed, T) > base
+
+
+def test_past_horizon_holds_goal_state_and_bellman_replan():
+    rng = np.random.default_rng(2)
+    ego = random_ego(rng, 50)
+    goal = goal_from_action(rng.uniform(-1, 1, (50, 4)), ego, SPEC)
+    p = plan(ego, goal)
+    T = goal[:, L.G_T]
+    late = evaluate(p, T + 2.0)
+    np.testing.assert_allclose(late[:, L.P_D], goal[:, L.G_D], atol=1e-6)
+    np.testing.assert_allclose(late[:, L.P_S], goal[:, L.G_S] + 2.0 * goal[:, L.G_S_DOT], atol=1e-6)
+    np.testing.assert_allclose(late[:, [L.P_S_DDOT, L.P_S_DDDOT, L.P_D_DOT, L.P_D_DDOT, L.P_D_DDDOT]], 0.0, atol=1e-9)
+    # re-plan from the state at 0.4 s toward the same goal with the remaining time: same trajectory
+    mid = advance(ego, p, np.full(50, 0.4))
+    goal2 = goal.copy()
+    goal2[:, L.G_T] -= 0.4
+    p2 = plan(mid, goal2)
+    tau = np.linspace(0.0, 0.5, 6)[:, None]
+    np.testing.assert_allclose(evaluate(p2, tau), evaluate(p, tau + 0.4), atol=1e-6)
+
+
+def test_action_goal_roundtrip_and_clipping():
+    rng = np.random.default_rng(3)
+    ego = random_ego(rng, 100)
+    a = rng.uniform(-1, 1, (100, 4))
+    np.testing.assert_allclose(action_from_goal(goal_from_action(a, ego, SPEC), ego, SPEC), a, atol=1e-9)
+    g = goal_from_action(np.full((1, 4), 3.0), ego[:1], SPEC)
+    np.testing.assert_allclose(g, goal_from_action(np.ones((1, 4)), ego[:1], SPEC))
+    assert SPEC.actions.t_min <= g[0, L.G_T] <= SPEC.actions.t_max
+
+
+def shapely_box(b: np.ndarray) -> Polygon:
+    x, y, h, length, width = b
+    c, s = math.cos(h), math.sin(h)
+    pts = [
+        (x + c * u - s * v, y + s * u + c * v)
+        for u, v in ((length / 2, width / 2), (-length / 2, width / 2), (-length / 2, -width / 2), (length / 2, -width / 2))
+    ]
+    return Polygon(pts)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_collision_matches_shapely(backend):
+    rng = np.random.default_rng(4)
+    n = 3000
+    a = np.column_stack(
+        [
+            rng.uniform(-4, 4, n),
+            rng.uniform(-3, 3, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(1, 6, n),
+            rng.uniform(0.5, 3, n),
+        ]
+    )
+    b = np.column_stack(
+        [
+            rng.uniform(-4, 4, n),
+            rng.uniform(-3, 3, n),
+            rng.uniform(-np.pi, np.pi, n),
+            rng.uniform(1, 6, n),
+            rng.uniform(0.5, 3, n),
+        ]
+    )
+    ref = np.array([shapely_box(a[i]).intersects(shapely_box(b[i])) for i in range(n)])
+    got = boxes_overlap(a, b) if backend == "numpy" else boxes_overlap(torch.tensor(a), torch.tensor(b)).numpy()
+    assert 0.2 < ref.mean() < 0.8  # both outcomes are well represented
+    assert (got == ref).mean() > 0.999  # shapely and SAT may disagree only on touching boxes
+    margin = np.array([shapely_box(a[i]).distance(shapely_box(b[i])) for i in range(n)])
+    assert np.all((got == ref) | (margin < 1e-9))
+
+
+def reference_features(ego, others, mask, road, spec):
+    sc = spec.scales
+    out = [
+        ego[L.EGO_D] / sc.position_d,
+        ego[L.EGO_D_DOT] / sc.lateral_velocity,
+        ego[L.EGO_D_DDOT] / sc.acceleration,
+        ego[L.EGO_S_DOT] / sc.velocity,
+        ego[L.EGO_S_DDOT] / sc.acceleration,
+        ego[L.EGO_HEADING] / sc.heading,
+        road[L.ROAD_SPEED_LIMIT] / sc.speed_limit,
+        ego[L.EGO_LENGTH] / sc.length,
+        ego[L.EGO_WIDTH] / sc.width,
+    ]
+    for k in range(len(mask)):
+        o = others[k]
+        if mask[k] > 0.5:
+            out += [
+                (o[L.OTH_S] - ego[L.EGO_S]) / sc.position_s,
+                (o[L.OTH_D] - ego[L.EGO_D]) / sc.position_d,
+                o[L.OTH_HEADING] / sc.heading,
+                o[L.OTH_LENGTH] / sc.length,
+                o[L.OTH_WIDTH] / sc.width,
+                (o[L.OTH_V_S] - ego[L.EGO_S_DOT]) / sc.velocity,
+                o[L.OTH_V_D] / sc.lateral_velocity,
+                1.0,
+            ]
+        else:
+            out += [0.0] * L.OTHER_FEATURES
+    return np.clip(np.array(out), -sc.clip, sc.clip)
+
+
+def random_scene(rng, n, k=5):
+    ego = random_ego(rng, n)
+    others = np.zeros((n, k, L.OTHER_DIM))
+    others[..., L.OTH_S] = ego[:, None, L.EGO_S] + rng.uniform(-30, 60, (n, k))
+    others[..., L.OTH_D] = rng.uniform(-5, 5, (n, k))
+    others[..., L.OTH_HEADING] = rng.uniform(-0.3, 0.3, (n, k))
+    others[..., L.OTH_LENGTH] = rng.uniform(4, 5, (n, k))
+    others[..., L.OTH_WIDTH] = rng.uniform(1.8, 2.1, (n, k))
+    others[..., L.OTH_V_S] = rng.uniform(0, 14, (n, k))
+    others[..., L.OTH_V_D] = rng.uniform(-1, 1, (n, k))
+    mask = (rng.uniform(size=(n, k)) < 0.6).astype(float)
+    others = others * mask[..., None]
+    road = np.tile([13.89, 13.89, -6.0, 6.0, 300.0, 4.0], (n, 1))
+    return ego, others, mask, road
+
+
+def test_features_match_reference_and_backends():
+    rng = np.random.default_rng(5)
+    ego, others, mask, road = random_scene(rng, 64)
+    got = features(ego, others, mask, road, SPEC)
+    assert got.shape == (64, SPEC.obs_dim)
+    for i in range(64):
+        np.testing.assert_allclose(got[i], reference_features(ego[i], others[i], mask[i], road[i], SPEC), atol=1e-12)
+    t = features(*(torch.tensor(x) for x in (ego, others, mask, road)), SPEC)
+    np.testing.assert_allclose(t.numpy(), got, atol=1e-12)
+    # an empty slot is distinguishable from a car sitting exactly on the ego
+    ego1, others1, mask1, road1 = ego[:1].copy(), others[:1].copy(), np.zeros((1, 5)), road[:1]
+    empty = features(ego1, others1 * 0, mask1, road1, SPEC)
+    others1[0, 0, [L.OTH_S, L.OTH_D]] = ego1[0, [L.EGO_S, L.EGO_D]]
+    mask1[0, 0] = 1
+    assert not np.allclose(empty, features(ego1, others1, mask1, road1, SPEC))
+
+
+def test_reward_matches_loop_reference():
+    rng = np.random.default_rng(6)
+    ego, others, mask, road = random_scene(rng, 256)
+    ego_next = random_ego(rng, 256)
+    ego_next[:, L.EGO_S] = ego[:, L.EGO_S] + rng.uniform(0, 2, 256)
+    ego_next[:, L.EGO_D] = rng.uniform(-7, 7, 256)
+    r, col, off = reward(ego, ego_next, others, mask, road, SPEC)
+    w = SPEC.reward
+    boxes = lambda e: np.array([e[L.EGO_S], e[L.EGO_D], e[L.EGO_HEADING], e[L.EGO_LENGTH], e[L.EGO_WIDTH]])  # noqa: E731
+    n_col = 0
+    for i in range(256):
+        e0, e1 = ego[i], ego_next[i]
+        ref_col = any(
+            mask[i, k] > 0.5
+            and shapely_box(boxes(e1)).intersects(
+                shapely_box(others[i, k, [L.OTH_S, L.OTH_D, L.OTH_HEADING, L.OTH_LENGTH, L.OTH_WIDTH]])
+            )
+            for k in range(5)
+        )
+        ref_off = not (-6.0 <= e1[L.EGO_D] <= 6.0)
+        ref = (
+            w.lat_acc * abs(e1[L.EGO_D_DDOT])
+            + w.lat_jerk * abs(e1[L.EGO_D_DDOT] - e0[L.EGO_D_DDOT]) / SPEC.dt
+            + w.long_acc * abs(e1[L.EGO_S_DDOT])
+            + w.long_jerk * abs(e1[L.EGO_S_DDOT] - e0[L.EGO_S_DDOT]) / SPEC.dt
+            + w.d * abs(e1[L.EGO_D])
+            + w.v * abs(e1[L.EGO_S_DOT] - 13.89)
+            + (w.collision if ref_col else w.offroad if ref_off else w.no_collision)
+        )
+        assert col[i] == ref_col and off[i] == ref_off
+        assert r[i] == pytest.approx(ref, abs=1e-9)
+        n_col += ref_col
+    assert 0 < n_col < 256 and 0 < off.sum() < 256
+    rt, _, _ = reward(*(torch.tensor(x) for x in (ego, ego_next, others, mask, road)), SPEC)
+    np.testing.assert_allclose(rt.numpy(), r, atol=1e-9)
+
+
+def test_inflation_equals_ellipse_support():
+    """Inflated half-extent = max over the confidence ellipse of its extent along the box axis."""
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        a = rng.normal(size=(2, 2))
+        cov = a @ a.T + 0.01 * np.eye(2)
+        h = rng.uniform(-np.pi, np.pi)
+        length, width = inflate_size(np.array(4.0), np.array(2.0), np.array(h), cov, 2.0)
+        phi = np.linspace(0, 2 * np.pi, 20001)
+        ellipse = 2.0 * np.linalg.cholesky(cov) @ np.stack([np.cos(phi), np.sin(phi)])
+        u, n = np.array([np.cos(h), np.sin(h)]), np.array([-np.sin(h), np.cos(h)])
+        assert length == pytest.approx(4.0 + 2 * np.max(u @ ellipse), rel=1e-6)
+        assert width == pytest.approx(2.0 + 2 * np.max(n @ ellipse), rel=1e-6)
