@@ -1,0 +1,238 @@
+"""A replay buffer that also stores the Frenet world each observation was built from.
+
+Besides SB3's arrays it keeps, per transition ``t`` and env ``e``, the world of ``s_t``:
+``ego [N, E, 9]``, ``others [N, E, K, H+1, 7]`` (the predictions made at ``t``), ``mask [N, E, K]`` and
+``road [N, E, 6]``. The infos SB3 hands to :meth:`add` describe ``s_{t+1}``, so the world of ``s_t``
+comes from the algorithm: :class:`sb3_irp.IRP` sets :attr:`WorldReplayBuffer.pending_world` (the world
+of its ``_last_obs``) right before SB3's ``_store_transition`` calls :meth:`add`; a direct caller may
+pass ``world=`` instead.
+
+Arrays are allocated lazily, at the first :meth:`add` (or the first read of an array): a model
+loaded for prediction (``IRP.load(path)``) never allocates its buffer.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_irp.world.layout import EGO_DIM, OTHER_DIM, ROAD_DIM
+
+WORLD_KEYS = ("ego", "others", "mask", "road")
+
+# SB3's own arrays, allocated by ReplayBuffer.__init__; we drop them and allocate them on first use
+_BASE_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+_WORLD_ARRAYS = ("world_ego", "world_others", "world_mask", "world_road")
+
+
+class WorldReplayBufferSamples(NamedTuple):
+    """SB3's ``ReplayBufferSamples`` fields (same order) plus the world of ``s_t`` as tensors."""
+
+    observations: th.Tensor
+    actions: th.Tensor
+    next_observations: th.Tensor
+    dones: th.Tensor
+    rewards: th.Tensor
+    discounts: th.Tensor | None = None
+    ego: th.Tensor | None = None  # [B, 9]
+    others: th.Tensor | None = None  # [B, K, H+1, 7]
+    mask: th.Tensor | None = None  # [B, K]
+    road: th.Tensor | None = None  # [B, 6]
+
+
+class WorldReplayBuffer(ReplayBuffer):
+    """:class:`~stable_baselines3.common.buffers.ReplayBuffer` that also stores the world at ``t``.
+
+    :param max_others: ``K``; inferred from the first world added when ``None``
+    :param prediction_steps: ``H`` (the others array holds ``H+1`` steps); inferred when ``None``
+    :param world_dtype: dtype of the stored world arrays (float32 like the env's ``info["world"]``)
+
+    ``optimize_memory_usage=True`` is not supported (the world of ``s_{t+1}`` is not needed, and
+    SB3's memory-optimised layout cannot be combined with timeout handling anyway).
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        max_others: int | None = None,
+        prediction_steps: int | None = None,
+        world_dtype: Any = np.float32,
+    ):
+        if optimize_memory_usage:
+            raise ValueError(
+                "WorldReplayBuffer does not support optimize_memory_usage=True: pass optimize_memory_usage=False "
+                "(the stored world dominates the memory of a transition anyway, see bytes_per_transition())."
+            )
+        if not isinstance(observation_space, spaces.Box):
+            raise ValueError(f"WorldReplayBuffer needs a Box observation space (the features f), got {observation_space}")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=False,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        # Drop SB3's eagerly created arrays: they (and the world arrays) are created on first use.
+        for name in _BASE_ARRAYS:
+            self.__dict__.pop(name, None)
+        self.max_others = max_others
+        self.prediction_steps = prediction_steps
+        self.world_dtype = np.dtype(world_dtype)
+        self._base_allocated = False
+        self._world_allocated = False
+        #: world of ``s_t`` (dict of ``[n_envs, ...]`` arrays) consumed by the next :meth:`add`
+        self.pending_world: dict[str, np.ndarray] | None = None
+
+    # ------------------------------------------------------------------ lazy allocation
+    def __getattr__(self, name: str):
+        # only called when normal lookup fails, i.e. for arrays not allocated yet
+        d = self.__dict__
+        if name in _BASE_ARRAYS and d.get("_base_allocated") is False:
+            self._allocate_base()
+            return d[name]
+        if name in _WORLD_ARRAYS and d.get("_world_allocated") is False:
+            self._allocate_world()
+            return d[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def _allocate_base(self) -> None:
+        n, e = self.buffer_size, self.n_envs
+        self.observations = np.zeros((n, e, *self.obs_shape), dtype=self.observation_space.dtype)
+        self.next_observations = np.zeros((n, e, *self.obs_shape), dtype=self.observation_space.dtype)
+        self.actions = np.zeros((n, e, self.action_dim), dtype=self._maybe_cast_dtype(self.action_space.dtype))
+        self.rewards = np.zeros((n, e), dtype=np.float32)
+        self.dones = np.zeros((n, e), dtype=np.float32)
+        self.timeouts = np.zeros((n, e), dtype=np.float32)
+        self._base_allocated = True
+
+    def _allocate_world(self) -> None:
+        if self.max_others is None or self.prediction_steps is None:
+            raise RuntimeError(
+                "WorldReplayBuffer: the world shapes (max_others, prediction_steps) are unknown before the first add(); "
+                "pass them to the constructor (IRP does)."
+            )
+        n, e, k, h1 = self.buffer_size, self.n_envs, self.max_others, self.prediction_steps + 1
+        total = n * e * self._world_floats_per_transition() * self.world_dtype.itemsize
+        try:
+            import psutil
+
+            if total > psutil.virtual_memory().available:
+                warnings.warn(
+                    f"The world arrays of the replay buffer need {total / 1e9:.2f} GB, more than available", stacklevel=3
+                )
+        except ImportError:
+            pass
+        self.world_ego = np.zeros((n, e, EGO_DIM), dtype=self.world_dtype)
+        self.world_others = np.zeros((n, e, k, h1, OTHER_DIM), dtype=self.world_dtype)
+        self.world_mask = np.zeros((n, e, k), dtype=self.world_dtype)
+        self.world_road = np.zeros((n, e, ROAD_DIM), dtype=self.world_dtype)
+        self._world_allocated = True
+
+    def _world_floats_per_transition(self) -> int:
+        k, h1 = self.max_others or 0, (self.prediction_steps or 0) + 1
+        return EGO_DIM + k * h1 * OTHER_DIM + k + ROAD_DIM
+
+    def bytes_per_transition(self) -> dict[str, int]:
+        """Bytes one transition of one env costs, split into SB3's arrays and the world arrays."""
+        obs = int(np.prod(self.obs_shape)) * np.dtype(self.observation_space.dtype).itemsize
+        act = self.action_dim * np.dtype(self._maybe_cast_dtype(self.action_space.dtype)).itemsize
+        sb3 = 2 * obs + act + 3 * 4  # obs, next_obs, action, reward, done, timeout
+        world = self._world_floats_per_transition() * self.world_dtype.itemsize
+        k, h1 = self.max_others or 0, (self.prediction_steps or 0) + 1
+        return {
+            "sb3": sb3,
+            "world": world,
+            "world_others": k * h1 * OTHER_DIM * self.world_dtype.itemsize,
+            "total": sb3 + world,
+        }
+
+    # ------------------------------------------------------------------ add / sample
+    def _check_world(self, world: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        missing = [key for key in WORLD_KEYS if key not in world]
+        if missing:
+            raise KeyError(f"world dict lacks {missing}; expected keys {WORLD_KEYS}")
+        others = np.asarray(world["others"])
+        if others.ndim != 4 or others.shape[0] != self.n_envs or others.shape[-1] != OTHER_DIM:
+            raise ValueError(f"world['others'] must be [n_envs={self.n_envs}, K, H+1, {OTHER_DIM}], got {others.shape}")
+        k, h1 = others.shape[1], others.shape[2]
+        if self.max_others is None:
+            self.max_others = k
+        if self.prediction_steps is None:
+            self.prediction_steps = h1 - 1
+        if (k, h1 - 1) != (self.max_others, self.prediction_steps):
+            raise ValueError(
+                f"world['others'] has K={k}, H={h1 - 1} but the buffer was built for "
+                f"K={self.max_others}, H={self.prediction_steps}"
+            )
+        expected = {"ego": (self.n_envs, EGO_DIM), "mask": (self.n_envs, k), "road": (self.n_envs, ROAD_DIM)}
+        for key, shape in expected.items():
+            if np.shape(world[key]) != shape:
+                raise ValueError(f"world[{key!r}] must have shape {shape}, got {np.shape(world[key])}")
+        return world
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+        world: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        """SB3's ``add`` plus the world of ``obs`` (``world=`` or :attr:`pending_world`, consumed)."""
+        if world is None:
+            world = self.pending_world
+        if world is None:
+            raise RuntimeError(
+                "WorldReplayBuffer.add() needs the world of s_t: pass world= or set pending_world before add() "
+                "(sb3_irp.IRP does this; plain SB3 algorithms cannot fill a WorldReplayBuffer)."
+            )
+        world = self._check_world(world)
+        self.pending_world = None
+        pos = self.pos
+        self.world_ego[pos] = world["ego"]
+        self.world_others[pos] = world["others"]
+        self.world_mask[pos] = world["mask"]
+        self.world_road[pos] = world["road"]
+        super().add(obs, next_obs, action, reward, done, infos)
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> WorldReplayBufferSamples:
+        # Same as ReplayBuffer._get_samples (non memory-optimised branch), keeping the env indices
+        env_indices = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+        return self._get_samples_at(batch_inds, env_indices, env)
+
+    def _get_samples_at(
+        self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
+    ) -> WorldReplayBufferSamples:
+        """Samples at explicit ``(batch_inds, env_indices)``: the world rows match the transitions."""
+        data = (
+            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
+            self.actions[batch_inds, env_indices, :],
+            self._normalize_obs(self.next_observations[batch_inds, env_indices, :], env),
+            # Only use dones that are not due to timeouts
+            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
+            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
+        )
+        world = (
+            self.world_ego[batch_inds, env_indices],
+            self.world_others[batch_inds, env_indices],
+            self.world_mask[batch_inds, env_indices],
+            self.world_road[batch_inds, env_indices],
+        )
+        base = tuple(map(self.to_torch, data))
+        return WorldReplayBufferSamples(*base, None, *map(self.to_torch, world))

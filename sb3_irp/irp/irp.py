@@ -1,0 +1,425 @@
+"""``IRP``: DDPG whose critic target is built from predicted rewards (RP, IRP, with or without UP).
+
+Everything but the critic target is SB3's DDPG (= TD3 with ``policy_delay=1``, no target policy
+noise, one critic): exploration, rollout collection, actor update, Polyak averaging, logging, saving.
+See ``docs/algorithm.md`` for the maths and :mod:`sb3_irp.irp.targets` for the targets.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import DDPG
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3.policies import TD3Policy
+from torch.nn import functional as F
+
+from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer
+from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, horizon_steps_from_seconds
+from sb3_irp.world import features, inflate_world
+from sb3_irp.world.layout import WorldSpec
+
+SelfIRP = TypeVar("SelfIRP", bound="IRP")
+
+
+def _as_world_spec(spec: Any) -> WorldSpec:
+    if isinstance(spec, WorldSpec):
+        return spec
+    if isinstance(spec, dict):
+        return WorldSpec.from_dict(spec)
+    raise TypeError(f"world_spec must be a WorldSpec or its dict, got {type(spec).__name__}")
+
+
+def world_features(world: dict[str, np.ndarray], spec: WorldSpec) -> np.ndarray:
+    """The observation the env builds from ``world`` (leading dims allowed): ``f``, inflated at step 0 if UP."""
+    ego, others, mask, road = (np.asarray(world[k], dtype=np.float64) for k in WORLD_KEYS)
+    others0 = others[..., 0, :]
+    if spec.inflate_observation:
+        ego_cov, others_cov = spec.covariances()
+        ego, others0 = inflate_world(ego, others0, ego_cov[0], others_cov[0], spec.uncertainty.k_sigma)
+    return features(ego, others0, mask, road, spec)
+
+
+class IRP(DDPG):
+    """DDPG with reward prediction in the critic target (paper Sec. 3).
+
+    :param prediction: ``"rp"`` (roll the plan of ``a_t`` forward, Eq. rp_4) or ``"irp"`` (re-plan
+        with the target actor at every predicted step, Eq. irp / Algorithm 1)
+    :param uncertainty: uncertainty propagation (UP): Minkowski-inflated boxes in the predicted
+        observations and collision checks; requires an env with ``uncertainty`` on
+        (``world_spec.inflate_observation``), and conversely
+    :param horizon: prediction horizon ``T`` in seconds; a multiple of the env's ``dt``, at most the
+        env's stored prediction horizon
+
+    The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
+    ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
+    """
+
+    policy_aliases: ClassVar = DDPG.policy_aliases
+    #: completed episodes (most recent first) used for ``train/critic_error``
+    critic_error_episodes: ClassVar[int] = 20
+    critic_error_max_transitions: ClassVar[int] = 5000
+
+    def __init__(
+        self,
+        policy: str | type[TD3Policy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-3,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 100,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        prediction: str = "irp",
+        uncertainty: bool = False,
+        horizon: float = 3.0,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=False,
+        )
+        self.prediction = prediction
+        self.uncertainty = uncertainty
+        self.horizon = horizon
+        #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
+        self.world_spec_dict: dict | None = None
+        self.horizon_steps: int | None = None
+        self._world_spec: WorldSpec | None = None
+        self._target_builder: TargetBuilder | None = None
+        #: world of ``_last_obs`` per env (dict of ``[n_envs, ...]`` arrays)
+        self._last_world: dict[str, np.ndarray] | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup and checks
+    def _resolve_world_spec(self, env) -> WorldSpec:
+        if env is not None:
+            try:
+                spec = env.get_attr("world_spec")[0]
+            except AttributeError as e:
+                raise ValueError(
+                    "IRP needs an environment exposing `world_spec` (a sb3_irp.world.WorldSpec, e.g. the envs of `envs/`) "
+                    "and putting info['world'] in every reset/step info; this env has no `world_spec`."
+                ) from e
+            if spec is None:
+                raise ValueError("The env's `world_spec` is None: IRP needs the env's WorldSpec")
+            return _as_world_spec(spec)
+        if self.world_spec_dict is not None:
+            return WorldSpec.from_dict(self.world_spec_dict)
+        raise ValueError("IRP needs an env (exposing `world_spec`) or a saved world_spec to build its targets")
+
+    def _check_config(self, spec: WorldSpec) -> None:
+        if self.prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        if not isinstance(self.uncertainty, (bool, np.bool_)):
+            raise ValueError(f"uncertainty must be a bool, got {self.uncertainty!r}")
+        self.horizon_steps = horizon_steps_from_seconds(self.horizon, spec)
+        if self.uncertainty and not spec.inflate_observation:
+            raise ValueError(
+                "IRP(uncertainty=True) needs observations with Minkowski-inflated sizes: turn the env's `uncertainty` "
+                "config on (world_spec.inflate_observation is False)."
+            )
+        if not self.uncertainty and spec.inflate_observation:
+            raise ValueError(
+                "The env's observations are Minkowski-inflated (world_spec.inflate_observation) but uncertainty=False: "
+                "the predicted observations would not match the real ones; use uncertainty=True or turn the env's "
+                "`uncertainty` config off."
+            )
+        space = self.action_space
+        if not (
+            isinstance(space, spaces.Box)
+            and space.shape == (4,)
+            and np.allclose(space.low, -1.0)
+            and np.allclose(space.high, 1.0)
+        ):
+            raise ValueError(f"IRP needs the goal action space Box(-1, 1, (4,)) (env config action='goal'), got {space}")
+        obs_space = self.observation_space
+        if not (isinstance(obs_space, spaces.Box) and obs_space.shape == (spec.obs_dim,)):
+            raise ValueError(
+                f"IRP needs the feature observation Box(({spec.obs_dim},)) of world_spec, got {obs_space} "
+                "(no frame stacking or dict observations: observations are rebuilt with f)"
+            )
+        if self._vec_normalize_env is not None:
+            raise ValueError(
+                "IRP cannot be used with VecNormalize: predicted observations are rebuilt with f (fixed scaling inside f)."
+            )
+        if self.optimize_memory_usage:
+            raise ValueError("IRP does not support optimize_memory_usage=True (WorldReplayBuffer)")
+
+    def _setup_model(self) -> None:
+        spec = self._resolve_world_spec(self.env)
+        self._check_config(spec)
+        self._world_spec = spec
+        self.world_spec_dict = spec.to_dict()
+        if self.replay_buffer_class is None:
+            self.replay_buffer_class = WorldReplayBuffer
+        if not (isinstance(self.replay_buffer_class, type) and issubclass(self.replay_buffer_class, WorldReplayBuffer)):
+            raise ValueError(
+                f"IRP needs a WorldReplayBuffer (sub)class as replay_buffer_class, not {self.replay_buffer_class}"
+            )
+        self.replay_buffer_kwargs = dict(self.replay_buffer_kwargs or {})
+        self.replay_buffer_kwargs.update(max_others=spec.max_others, prediction_steps=spec.prediction_steps)
+        super()._setup_model()
+        self._build_targets()
+
+    def _build_targets(self) -> None:
+        assert self._world_spec is not None and self.horizon_steps is not None
+        self._target_builder = TargetBuilder(
+            self._world_spec, self.gamma, self.prediction, bool(self.uncertainty), self.horizon_steps, device=self.device
+        )
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        super().set_env(env, force_reset=force_reset)
+        spec = self._resolve_world_spec(self.env)
+        if self.world_spec_dict is not None and spec.to_dict() != self.world_spec_dict:
+            warnings.warn(
+                "The new env's world_spec differs from the one the model was trained with; using the new one", stacklevel=2
+            )
+        self._check_config(spec)
+        self._world_spec = spec
+        self.world_spec_dict = spec.to_dict()
+        self._build_targets()
+
+    @property
+    def world_spec(self) -> WorldSpec:
+        assert self._world_spec is not None
+        return self._world_spec
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_world_spec", "_target_builder"]
+
+    # ------------------------------------------------------------------ world bookkeeping
+    def _world_from_infos(self, infos: list[dict[str, Any]], where: str) -> dict[str, np.ndarray]:
+        worlds = []
+        for i, info in enumerate(infos):
+            world = None if info is None else info.get("world")
+            if world is None:
+                raise ValueError(
+                    f"IRP needs info['world'] in every {where} info (env {i} has none): use an env of `envs/`, which "
+                    "describes the world the observation was built from."
+                )
+            worlds.append(world)
+        return {k: np.stack([np.asarray(w[k], dtype=np.float32) for w in worlds]) for k in WORLD_KEYS}
+
+    def _check_world_matches_obs(self, obs: np.ndarray, world: dict[str, np.ndarray]) -> None:
+        expected = world_features(world, self.world_spec)
+        err = float(np.max(np.abs(expected - np.asarray(obs, dtype=np.float64)))) if expected.size else 0.0
+        if not err <= 1e-3:
+            raise ValueError(
+                f"The env's observation differs from f(info['world']) by {err:.3g}: IRP rebuilds observations with f, "
+                "so the env must emit obs = features(world) (inflated iff world_spec.inflate_observation)."
+            )
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ):
+        will_reset = reset_num_timesteps or self._last_obs is None
+        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        assert self.env is not None
+        if not will_reset and self._last_world is None:
+            # the world of the kept _last_obs is unknown: start fresh episodes
+            self._last_obs = self.env.reset()  # type: ignore[assignment]
+            will_reset = True
+        if will_reset:
+            self._last_world = self._world_from_infos(self.env.reset_infos, "reset")
+            self._check_world_matches_obs(self._last_obs, self._last_world)  # type: ignore[arg-type]
+        return out
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        assert self._last_world is not None, "IRP._last_world is not set (call learn())"
+        assert self.env is not None
+        replay_buffer.pending_world = self._last_world  # type: ignore[attr-defined]
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        # world of the new _last_obs: s_{t+1}, or the first state of the next episode after an auto-reset
+        reset_infos = self.env.reset_infos
+        next_infos = [reset_infos[i] if done else infos[i] for i, done in enumerate(dones)]
+        self._last_world = self._world_from_infos(next_infos, "step/reset")
+
+    # ------------------------------------------------------------------ training
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        # Same structure as TD3.train (policy_delay=1, no target policy noise: DDPG); only the target differs.
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        assert self._target_builder is not None
+
+        actor_losses, critic_losses = [], []
+        target_means, predicted_means, collision_fracs, offroad_fracs = [], [], [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+
+            with th.no_grad():
+                out = self._target_builder(replay_data, self.actor_target, self.critic_target)
+                target_q_values = out.target
+
+            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+            assert isinstance(critic_loss, th.Tensor)
+            critic_losses.append(critic_loss.item())
+
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            if self._n_updates % self.policy_delay == 0:
+                actor_loss = -self.critic.q1_forward(replay_data.observations, self.actor(replay_data.observations)).mean()
+                actor_losses.append(actor_loss.item())
+
+                self.actor.optimizer.zero_grad()
+                actor_loss.backward()
+                self.actor.optimizer.step()
+
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                polyak_update(self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0)
+                polyak_update(self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0)
+
+            valid = out.valid
+            n_valid = max(int(valid.sum()), 1)
+            target_means.append(out.target.mean().item())
+            predicted_means.append((out.predicted_return.sum() / n_valid).item())
+            collision_fracs.append(out.ended_collision.sum().item() / n_valid)
+            offroad_fracs.append(out.ended_offroad.sum().item() / n_valid)
+
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if len(actor_losses) > 0:
+            self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        self.logger.record("train/target_mean", np.mean(target_means))
+        self.logger.record("train/predicted_return_mean", np.mean(predicted_means))
+        self.logger.record("train/predicted_collision_frac", np.mean(collision_fracs))
+        self.logger.record("train/predicted_offroad_frac", np.mean(offroad_fracs))
+
+    # ------------------------------------------------------------------ critic error vs realized returns
+    def critic_error(self, n_episodes: int | None = None, max_transitions: int | None = None) -> dict[str, float] | None:
+        """Mean ``Q(s_t, a_t) - G_t`` over the transitions of the last completed episodes in the buffer.
+
+        ``G_t = sum_j gamma^(j-t) r_j`` to the episode's end; a terminated episode ends with its last
+        reward, a truncated one (time limit or goal) is bootstrapped with ``gamma Q(s_end, pi(s_end))``
+        like SB3 bootstraps truncations. The returns are those of the behaviour (noisy) policy, so the
+        error also contains the exploration noise's effect. ``None`` when no episode is complete.
+        """
+        buf = self.replay_buffer
+        if buf is None or buf.size() == 0:
+            return None
+        n_episodes = n_episodes or self.critic_error_episodes
+        max_transitions = max_transitions or self.critic_error_max_transitions
+        n = buf.buffer_size
+        order = np.arange(buf.pos, buf.pos + n) % n if buf.full else np.arange(buf.pos)
+        episodes = []  # (end position in chronological order, env, chronological indices)
+        for e in range(buf.n_envs):
+            dones = buf.dones[order, e] > 0.5
+            ends = np.flatnonzero(dones)
+            starts = np.concatenate([[0], ends[:-1] + 1])
+            for a, b in zip(starts, ends, strict=True):
+                if a == 0 and buf.full:
+                    continue  # the beginning of this episode was overwritten
+                episodes.append((b, e, order[a : b + 1]))
+        if not episodes:
+            return None
+        episodes.sort(key=lambda x: x[0], reverse=True)
+        chosen, total = [], 0
+        for _, e, idx in episodes[:n_episodes]:
+            if total and total + len(idx) > max_transitions:
+                break
+            chosen.append((e, idx))
+            total += len(idx)
+        gamma = self.gamma
+        obs, act, ret = [], [], []
+        with th.no_grad():
+            for e, idx in chosen:
+                r = buf.rewards[idx, e].astype(np.float64)
+                last = idx[-1]
+                tail = 0.0
+                if buf.timeouts[last, e] > 0.5:
+                    next_obs = th.as_tensor(buf.next_observations[last, e][None], device=self.device)
+                    tail = float(th.cat(self.critic(next_obs, self.actor(next_obs)), dim=1).min().item())
+                g = np.empty_like(r)
+                acc = tail
+                for j in range(len(r) - 1, -1, -1):
+                    acc = r[j] + gamma * acc
+                    g[j] = acc
+                obs.append(buf.observations[idx, e])
+                act.append(buf.actions[idx, e])
+                ret.append(g)
+            obs_t = th.as_tensor(np.concatenate(obs), device=self.device)
+            act_t = th.as_tensor(np.concatenate(act), device=self.device)
+            q = self.critic.q1_forward(obs_t, act_t)[:, 0].double().cpu().numpy()
+        diff = q - np.concatenate(ret)
+        return {"critic_error": float(diff.mean()), "critic_abs_error": float(np.abs(diff).mean()), "n": int(diff.size)}
+
+    def dump_logs(self) -> None:
+        if self._n_updates > 0:
+            stats = self.critic_error()
+            if stats is not None:
+                self.logger.record("train/critic_error", stats["critic_error"])
+                self.logger.record("train/critic_abs_error", stats["critic_abs_error"])
+        super().dump_logs()
+
+    def learn(
+        self: SelfIRP,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "IRP",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfIRP:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )

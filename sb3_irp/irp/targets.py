@@ -1,0 +1,238 @@
+"""Batched critic targets of RP (paper Eq. rp_4), IRP (Eq. irp, Algorithm 1) and their UP variants.
+
+Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes predicted steps):
+
+* ``s_{t,0}`` is the stored world at ``t``; ``r_t = R_{t,delta}`` the reward the env really paid.
+* Others at step ``k`` are the predictions made at ``t`` (``others[:, :, k]``), for RP and IRP alike.
+* RP:  ``ego_k = advance(ego_0, plan(ego_0, goal(a_t, ego_0)), k dt)`` (the plan of ``a_t``, never re-planned).
+* IRP: ``ego_1`` as RP; ``ego_{k+1} = advance(ego_k, plan(ego_k, goal(pi'(o_k), ego_k)), dt)``, with
+  ``o_k = f(ego_k, others_k)``: the target actor re-plans at every predicted step.
+* ``R_k = g(s_k, s_{k+1})`` for ``k = 1 .. H'-1``, and::
+
+      y = r_t + sum_{k=1}^{H'-1} gamma^k alive_k R_k + gamma^{H'} alive_{H'} Q'(o_{H'}, pi'(o_{H'}))
+
+  where ``alive_k`` says no predicted collision/off-road happened in ``R_1 .. R_{k-1}``: the
+  terminating step's reward (the collision penalty) is counted, nothing after it, no bootstrap.
+  A real terminal at ``t`` (``dones``, timeouts already removed by the buffer) gives ``y = r_t``.
+* UP: ego and others at step ``k`` are Minkowski-inflated with the propagated covariances
+  ``Sigma_k`` (``WorldSpec.covariances()[.][k]``) both in the observation ``o_k`` fed to the
+  networks and in the collision check of ``g``.
+
+The rollouts use the *target* actor and critic: ``y`` is the return of the slowly moving target
+policy, like DDPG's ``Q'(s_{t+1}, pi'(s_{t+1}))``; re-planning with the online actor would make the
+target chase the network being fitted to it within the same update.
+
+The world arithmetic runs in ``dtype`` (float32 by default; float64 in the reference tests); the
+networks always see float32 observations.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+
+from sb3_irp.world import advance, features, goal_from_action, inflate_size, plan, reward
+from sb3_irp.world.layout import (
+    EGO_HEADING,
+    EGO_LENGTH,
+    EGO_WIDTH,
+    OTH_HEADING,
+    OTH_LENGTH,
+    OTH_WIDTH,
+    WorldSpec,
+)
+from sb3_irp.world.planner import Plan
+
+PREDICTIONS = ("rp", "irp")
+
+
+class TargetOutput(NamedTuple):
+    """Critic target and diagnostics, all ``[B]`` except ``target`` (``[B, 1]``, float32)."""
+
+    target: th.Tensor
+    predicted_return: th.Tensor  # sum_{k=1}^{H'-1} gamma^k alive_k R_k (0 where the real step was terminal)
+    bootstrap: th.Tensor  # gamma^{H'} alive_{H'} Q'(o_{H'}, pi'(o_{H'})) (0 where terminal/ended)
+    ended_collision: th.Tensor  # bool: the predicted rollout ended with a collision
+    ended_offroad: th.Tensor  # bool: ... with leaving the road (and no collision)
+    valid: th.Tensor  # bool: the real transition was not terminal (a predicted rollout was used)
+
+
+def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
+    """``H' = horizon / dt`` with the checks of the IRP constructor (clear ``ValueError`` otherwise)."""
+    steps = int(round(float(horizon) / spec.dt))
+    if steps < 1 or abs(steps * spec.dt - float(horizon)) > 1e-6 * max(1.0, float(horizon)):
+        raise ValueError(f"horizon={horizon} s must be a positive multiple of the env's dt={spec.dt} s")
+    if steps > spec.prediction_steps:
+        raise ValueError(
+            f"horizon={horizon} s ({steps} steps) exceeds the stored prediction horizon "
+            f"{spec.horizon:g} s ({spec.prediction_steps} steps of {spec.dt} s): raise the env's prediction_steps "
+            "or lower the horizon"
+        )
+    return steps
+
+
+class TargetBuilder:
+    """Computes :class:`TargetOutput` for a batch; holds the per-step constants (covariances, gammas).
+
+    :param spec: the env's :class:`WorldSpec`
+    :param gamma: discount factor
+    :param prediction: ``"rp"`` or ``"irp"``
+    :param uncertainty: inflate boxes with the propagated covariances (requires inflated observations)
+    :param horizon_steps: ``H'`` (``1 <= H' <= spec.prediction_steps``)
+    :param dtype: dtype of the world arithmetic
+    """
+
+    def __init__(
+        self,
+        spec: WorldSpec,
+        gamma: float,
+        prediction: str,
+        uncertainty: bool,
+        horizon_steps: int,
+        device: th.device | str = "cpu",
+        dtype: th.dtype = th.float32,
+    ):
+        if prediction not in PREDICTIONS:
+            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
+        if not 1 <= int(horizon_steps) <= spec.prediction_steps:
+            raise ValueError(f"horizon_steps must be in [1, {spec.prediction_steps}], got {horizon_steps}")
+        self.spec = spec
+        self.gamma = float(gamma)
+        self.prediction = prediction
+        self.uncertainty = bool(uncertainty)
+        self.horizon_steps = int(horizon_steps)
+        self.device = th.device(device)
+        self.dtype = dtype
+        h = self.horizon_steps
+        ego_cov, others_cov = spec.covariances()
+        # only the (s, d) block enters the inflation; [H'+1, 2, 2]
+        self.ego_cov = th.as_tensor(ego_cov[: h + 1, :2, :2], dtype=dtype, device=self.device)
+        self.others_cov = th.as_tensor(others_cov[: h + 1, :2, :2], dtype=dtype, device=self.device)
+        self.k_sigma = float(spec.uncertainty.k_sigma)
+        # gamma^k for the predicted rewards k = 1 .. H'-1, and gamma^{H'} for the bootstrap
+        self.discounts = th.as_tensor(self.gamma ** np.arange(1, h), dtype=dtype, device=self.device)
+        self.bootstrap_discount = self.gamma**h
+
+    # ------------------------------------------------------------------ pieces
+    def _inflate_ego(self, ego: th.Tensor, cov: th.Tensor) -> th.Tensor:
+        """Ego ``[..., 9]`` with Minkowski-inflated length/width for the covariance ``cov [..., 2, 2]``."""
+        length, width = inflate_size(ego[..., EGO_LENGTH], ego[..., EGO_WIDTH], ego[..., EGO_HEADING], cov, self.k_sigma)
+        return th.cat([ego[..., :EGO_LENGTH], length[..., None], width[..., None], ego[..., EGO_WIDTH + 1 :]], dim=-1)
+
+    def _inflate_others(self, others: th.Tensor, cov: th.Tensor) -> th.Tensor:
+        length, width = inflate_size(
+            others[..., OTH_LENGTH], others[..., OTH_WIDTH], others[..., OTH_HEADING], cov, self.k_sigma
+        )
+        return th.cat([others[..., :OTH_LENGTH], length[..., None], width[..., None], others[..., OTH_WIDTH + 1 :]], dim=-1)
+
+    @staticmethod
+    def _q(actor, critic, obs: th.Tensor) -> th.Tensor:
+        """``min_i Q'_i(o, pi'(o))`` ``[B]`` (TD3-style min when there are several critics)."""
+        obs32 = obs.float()
+        q = th.cat(critic(obs32, actor(obs32)), dim=1)
+        return q.min(dim=1).values
+
+    # ------------------------------------------------------------------ main
+    def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
+        spec, h, dt, dtype = self.spec, self.horizon_steps, self.spec.dt, self.dtype
+        ego0 = samples.ego.to(dtype)
+        mask = samples.mask.to(dtype)
+        road = samples.road.to(dtype)
+        action0 = samples.actions.to(dtype)
+        if samples.others.shape[2] < h + 1:
+            raise ValueError(f"samples hold {samples.others.shape[2] - 1} predicted steps, fewer than horizon_steps={h}")
+        # others along the horizon, [B, H'+1, K, 7]
+        others = samples.others[:, :, : h + 1].to(dtype).transpose(1, 2)
+        if self.uncertainty:
+            others = self._inflate_others(others, self.others_cov[:, None])
+
+        plan0 = plan(ego0, goal_from_action(action0, ego0, spec))
+        if self.prediction == "rp":
+            taus = dt * th.arange(1, h + 1, dtype=dtype, device=ego0.device)
+            p = Plan(lon=plan0.lon[:, None], lat=plan0.lat[:, None], T=plan0.T[:, None])
+            egos = th.cat([ego0[:, None], advance(ego0[:, None], p, taus)], dim=1)  # [B, H'+1, 9]
+            if self.uncertainty:
+                egos = self._inflate_ego(egos, self.ego_cov)
+            obs_h = features(egos[:, h], others[:, h], mask, road, spec)
+        else:
+            ego = advance(ego0, plan0, dt)
+            egos_list = [ego0, ego]
+            for k in range(1, h + 1):
+                ego_seen = self._inflate_ego(ego, self.ego_cov[k]) if self.uncertainty else ego
+                if self.uncertainty:
+                    egos_list[k] = ego_seen
+                obs = features(ego_seen, others[:, k], mask, road, spec)
+                if k == h:
+                    obs_h = obs
+                    break
+                action = actor_target(obs.float()).to(dtype)
+                ego = advance(ego, plan(ego, goal_from_action(action, ego, spec)), dt)
+                egos_list.append(ego)
+            egos = th.stack(egos_list, dim=1)  # [B, H'+1, 9]
+
+        q_h = self._q(actor_target, critic_target, obs_h).to(dtype)
+        return self._assemble(samples, egos, others, mask, road, q_h)
+
+    def _assemble(self, samples, egos, others, mask, road, q_h) -> TargetOutput:
+        """Predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, real terminals."""
+        h, dtype = self.horizon_steps, self.dtype
+        r0 = samples.rewards.to(dtype)[:, 0]
+        done = samples.dones[:, 0] > 0.5
+        batch = r0.shape[0]
+        if h > 1:
+            rew, collided, offroad = reward(
+                egos[:, 1:h], egos[:, 2 : h + 1], others[:, 2 : h + 1], mask[:, None], road[:, None], self.spec
+            )  # [B, H'-1]
+            term = collided | offroad
+            # alive_k: no termination strictly before step k (k = 1 .. H'-1)
+            not_before = th.cat([th.ones_like(term[:, :1]), ~term[:, :-1]], dim=1)
+            alive = th.cumprod(not_before.to(dtype), dim=1) > 0.5
+            predicted = th.where(alive, self.discounts * rew, th.zeros_like(rew)).sum(dim=1)
+            first = term & alive
+            ended_collision = (first & collided).any(dim=1)
+            ended_offroad = (first & offroad & ~collided).any(dim=1)
+            boot_alive = ~term.any(dim=1)
+        else:
+            predicted = th.zeros(batch, dtype=dtype, device=r0.device)
+            ended_collision = th.zeros(batch, dtype=th.bool, device=r0.device)
+            ended_offroad = th.zeros_like(ended_collision)
+            boot_alive = th.ones_like(ended_collision)
+        zero = th.zeros_like(r0)
+        bootstrap = th.where(boot_alive & ~done, self.bootstrap_discount * q_h, zero)
+        predicted = th.where(done, zero, predicted)
+        target = r0 + predicted + bootstrap
+        valid = ~done
+        return TargetOutput(
+            target=target.float()[:, None],
+            predicted_return=predicted,
+            bootstrap=bootstrap,
+            ended_collision=ended_collision & valid,
+            ended_offroad=ended_offroad & valid,
+            valid=valid,
+        )
+
+
+def compute_targets(
+    samples,
+    actor_target,
+    critic_target,
+    spec: WorldSpec,
+    gamma: float,
+    prediction: str = "irp",
+    uncertainty: bool = False,
+    horizon_steps: int | None = None,
+    dtype: th.dtype = th.float32,
+) -> TargetOutput:
+    """Functional form of :class:`TargetBuilder` (builds the constants on every call)."""
+    builder = TargetBuilder(
+        spec,
+        gamma,
+        prediction,
+        uncertainty,
+        spec.prediction_steps if horizon_steps is None else horizon_steps,
+        device=samples.ego.device,
+        dtype=dtype,
+    )
+    return builder(samples, actor_target, critic_target)
