@@ -23,7 +23,7 @@ policy, like DDPG's ``Q'(s_{t+1}, pi'(s_{t+1}))``; re-planning with the online a
 target chase the network being fitted to it within the same update.
 
 The world arithmetic runs in ``dtype`` (float32 by default; float64 in the reference tests); the
-networks always see float32 observations.
+networks see observations in their own dtype (float32 in training).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ PREDICTIONS = ("rp", "irp")
 
 
 class TargetOutput(NamedTuple):
-    """Critic target and diagnostics, all ``[B]`` except ``target`` (``[B, 1]``, float32)."""
+    """Critic target and diagnostics, all ``[B]`` except ``target`` (``[B, 1]``, the networks' dtype)."""
 
     target: th.Tensor
     predicted_return: th.Tensor  # sum_{k=1}^{H'-1} gamma^k alive_k R_k (0 where the real step was terminal)
@@ -130,13 +130,13 @@ class TargetBuilder:
     @staticmethod
     def _q(actor, critic, obs: th.Tensor) -> th.Tensor:
         """``min_i Q'_i(o, pi'(o))`` ``[B]`` (TD3-style min when there are several critics)."""
-        obs32 = obs.float()
-        q = th.cat(critic(obs32, actor(obs32)), dim=1)
+        q = th.cat(critic(obs, actor(obs)), dim=1)
         return q.min(dim=1).values
 
     # ------------------------------------------------------------------ main
     def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
         spec, h, dt, dtype = self.spec, self.horizon_steps, self.spec.dt, self.dtype
+        net_dtype = next(actor_target.parameters()).dtype  # float32 in training
         ego0 = samples.ego.to(dtype)
         mask = samples.mask.to(dtype)
         road = samples.road.to(dtype)
@@ -155,7 +155,7 @@ class TargetBuilder:
             egos = th.cat([ego0[:, None], advance(ego0[:, None], p, taus)], dim=1)  # [B, H'+1, 9]
             if self.uncertainty:
                 egos = self._inflate_ego(egos, self.ego_cov)
-            obs_h = features(egos[:, h], others[:, h], mask, road, spec)
+            obs_h = features(egos[:, h], others[:, h], mask, road, spec).to(net_dtype)
         else:
             ego = advance(ego0, plan0, dt)
             egos_list = [ego0, ego]
@@ -163,19 +163,19 @@ class TargetBuilder:
                 ego_seen = self._inflate_ego(ego, self.ego_cov[k]) if self.uncertainty else ego
                 if self.uncertainty:
                     egos_list[k] = ego_seen
-                obs = features(ego_seen, others[:, k], mask, road, spec)
+                obs = features(ego_seen, others[:, k], mask, road, spec).to(net_dtype)
                 if k == h:
                     obs_h = obs
                     break
-                action = actor_target(obs.float()).to(dtype)
+                action = actor_target(obs).to(dtype)
                 ego = advance(ego, plan(ego, goal_from_action(action, ego, spec)), dt)
                 egos_list.append(ego)
             egos = th.stack(egos_list, dim=1)  # [B, H'+1, 9]
 
-        q_h = self._q(actor_target, critic_target, obs_h).to(dtype)
-        return self._assemble(samples, egos, others, mask, road, q_h)
+        q_h = self._q(actor_target, critic_target, obs_h)
+        return self._assemble(samples, egos, others, mask, road, q_h.to(dtype), net_dtype)
 
-    def _assemble(self, samples, egos, others, mask, road, q_h) -> TargetOutput:
+    def _assemble(self, samples, egos, others, mask, road, q_h, out_dtype) -> TargetOutput:
         """Predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, real terminals."""
         h, dtype = self.horizon_steps, self.dtype
         r0 = samples.rewards.to(dtype)[:, 0]
@@ -205,7 +205,7 @@ class TargetBuilder:
         target = r0 + predicted + bootstrap
         valid = ~done
         return TargetOutput(
-            target=target.float()[:, None],
+            target=target.to(out_dtype)[:, None],
             predicted_return=predicted,
             bootstrap=bootstrap,
             ended_collision=ended_collision & valid,

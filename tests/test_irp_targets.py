@@ -1,0 +1,280 @@
+"""Batched RP / IRP / UP targets against a slow per-sample reference, and the uncertainty propagation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from filterpy.kalman import KalmanFilter
+
+from sb3_irp.irp.buffer import WorldReplayBufferSamples
+from sb3_irp.irp.fake import random_worlds
+from sb3_irp.irp.targets import TargetBuilder
+from sb3_irp.world import advance, features, goal_from_action, inflate_size, inflate_world, plan, reward
+from sb3_irp.world.layout import WorldSpec, process_noise, transition_matrix
+
+th.set_num_threads(1)
+GAMMA = 0.97
+
+
+class MlpActor(th.nn.Module):
+    """Deterministic tanh actor with SB3's call signature (``actor(obs) -> action in [-1, 1]``)."""
+
+    def __init__(self, obs_dim: int, gen: th.Generator, scale: float):
+        super().__init__()
+        self.net = th.nn.Sequential(th.nn.Linear(obs_dim, 32), th.nn.ReLU(), th.nn.Linear(32, 4), th.nn.Tanh())
+        with th.no_grad():
+            for p in self.parameters():
+                p.copy_(scale * th.randn(p.shape, generator=gen))
+
+    def forward(self, obs):
+        return self.net(obs)
+
+
+class MlpCritics(th.nn.Module):
+    """``n`` critics with SB3's call signature (``critic(obs, action) -> tuple of [B, 1]``)."""
+
+    def __init__(self, obs_dim: int, gen: th.Generator, n: int = 1):
+        super().__init__()
+        self.qs = th.nn.ModuleList(
+            th.nn.Sequential(th.nn.Linear(obs_dim + 4, 32), th.nn.ReLU(), th.nn.Linear(32, 1)) for _ in range(n)
+        )
+        with th.no_grad():
+            for p in self.parameters():
+                p.copy_(0.3 * th.randn(p.shape, generator=gen))
+
+    def forward(self, obs, action):
+        x = th.cat([obs, action], dim=1)
+        return tuple(q(x) for q in self.qs)
+
+
+def make_nets(spec: WorldSpec, seed: int = 0, double: bool = True, n_critics: int = 1, scale: float = 0.5):
+    """Random target actor/critic. float64 by default: the IRP loop feeds actions back 30 times, and the
+    float32 rounding of a batched vs a batch-of-one matmul (~1e-7) is amplified by a random policy's
+    gains; in float64 both agree to ~1e-12. (SB3's own policies always cast observations to float32.)"""
+    gen = th.Generator().manual_seed(seed)
+    actor, critic = MlpActor(spec.obs_dim, gen, scale), MlpCritics(spec.obs_dim, gen, n_critics)
+    return (actor.double(), critic.double()) if double else (actor, critic)
+
+
+def make_samples(spec: WorldSpec, n: int, seed: int = 0, dtype=th.float64) -> WorldReplayBufferSamples:
+    rng = np.random.default_rng(seed)
+    w = random_worlds(n, spec, rng, dtype=np.float64)
+    obs = np.zeros((n, spec.obs_dim))
+    actions = rng.uniform(-1.0, 1.0, (n, 4))
+    rewards = rng.normal(0.3, 0.5, (n, 1))
+    dones = (rng.uniform(size=(n, 1)) < 0.1).astype(np.float64)
+
+    def t(x):
+        return th.as_tensor(x, dtype=dtype)
+
+    return WorldReplayBufferSamples(
+        t(obs), t(actions), t(obs), t(dones), t(rewards), None, t(w["ego"]), t(w["others"]), t(w["mask"]), t(w["road"])
+    )
+
+
+def reference_target(samples, i, actor, critic, spec, gamma, prediction, uncertainty, h):
+    """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1)."""
+    ego0 = samples.ego[i].numpy()
+    others = samples.others[i].numpy()  # [K, H+1, 7]
+    mask = samples.mask[i].numpy()
+    road = samples.road[i].numpy()
+    a0 = samples.actions[i].numpy()
+    r0 = float(samples.rewards[i, 0])
+    if samples.dones[i, 0] > 0.5:
+        return r0
+    ego_cov, others_cov = spec.covariances()
+    k_sigma = spec.uncertainty.k_sigma
+    dt = spec.dt
+
+    def seen(ego, k):
+        """World at predicted step k as the agent and g see it (inflated under UP)."""
+        oth = others[:, k]
+        if uncertainty:
+            return inflate_world(ego, oth, ego_cov[k], others_cov[k], k_sigma)
+        return ego, oth
+
+    def pi(obs):
+        with th.no_grad():
+            return actor(th.as_tensor(obs, dtype=th.float64)[None])[0].double().numpy()
+
+    def q(obs):
+        with th.no_grad():
+            o = th.as_tensor(obs, dtype=th.float64)[None]
+            return float(th.cat(critic(o, actor(o)), dim=1).min())
+
+    p0 = plan(ego0, goal_from_action(a0, ego0, spec))
+    egos = [ego0]
+    if prediction == "rp":
+        for k in range(1, h + 1):
+            egos.append(advance(ego0, p0, np.float64(k * dt)))
+    else:
+        ego = advance(ego0, p0, np.float64(dt))
+        egos.append(ego)
+        for k in range(1, h):
+            e_seen, o_seen = seen(ego, k)
+            a = pi(features(e_seen, o_seen, mask, road, spec))
+            ego = advance(ego, plan(ego, goal_from_action(a, ego, spec)), np.float64(dt))
+            egos.append(ego)
+    y = r0
+    for k in range(1, h):
+        e_next, o_next = seen(egos[k + 1], k + 1)
+        r, collided, offroad = reward(egos[k], e_next, o_next, mask, road, spec)
+        y += gamma**k * float(r)
+        if collided or offroad:
+            return y
+    e_seen, o_seen = seen(egos[h], h)
+    return y + gamma**h * q(features(e_seen, o_seen, mask, road, spec))
+
+
+@pytest.mark.parametrize(
+    "prediction,uncertainty,h",
+    [("rp", False, 30), ("irp", False, 30), ("irp", True, 30), ("rp", True, 20), ("irp", False, 1), ("irp", True, 2)],
+)
+def test_batched_targets_match_reference(prediction, uncertainty, h):
+    spec = WorldSpec(inflate_observation=uncertainty)
+    actor, critic = make_nets(spec)
+    samples = make_samples(spec, 48, seed=1)
+    builder = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, dtype=th.float64)
+    with th.no_grad():
+        out = builder(samples, actor, critic)
+    ref = np.array([reference_target(samples, i, actor, critic, spec, GAMMA, prediction, uncertainty, h) for i in range(48)])
+    np.testing.assert_allclose(out.target[:, 0].numpy(), ref, rtol=1e-5, atol=1e-5)
+    # the decomposition adds up, terminals are r_t
+    total = samples.rewards[:, 0] + out.predicted_return + out.bootstrap
+    np.testing.assert_allclose(out.target[:, 0].double().numpy(), total.numpy(), rtol=1e-6, atol=1e-5)
+    done = samples.dones[:, 0] > 0.5
+    assert done.any() and th.equal(out.valid, ~done)
+    if h >= 20:
+        # the batch exercises both branches of the termination mask
+        assert 0 < int(out.ended_collision.sum()) < int(out.valid.sum())
+
+
+def test_float32_targets_close_to_float64():
+    """float32 world arithmetic (the training default) vs float64, same float32 networks.
+
+    A moderate-gain actor (weights ~0.2): with the chaotic gain-0.5 actor of the reference test, float32
+    rounding of the actor's matmuls alone is amplified to 1e-1 over 30 re-plans, which says nothing
+    about the world model's precision. Here float32 costs ~1e-5 (s ~ 300 m rounds to 3e-5 m).
+    """
+    spec = WorldSpec()
+    actor, critic = make_nets(spec, double=False, scale=0.2)
+    samples = make_samples(spec, 128, seed=2)
+    for prediction in ("rp", "irp"):
+        outs = []
+        for dtype in (th.float64, th.float32):
+            with th.no_grad():
+                outs.append(TargetBuilder(spec, GAMMA, prediction, False, 30, dtype=dtype)(samples, actor, critic))
+        assert th.equal(outs[0].ended_collision, outs[1].ended_collision)
+        diff = (outs[0].target - outs[1].target.double()).abs()
+        assert float(diff.max()) < 5e-4, prediction
+
+
+def test_min_over_several_critics():
+    spec = WorldSpec()
+    actor, critic2 = make_nets(spec, n_critics=2)
+    samples = make_samples(spec, 32, seed=4)
+    builder = TargetBuilder(spec, GAMMA, "irp", False, 5, dtype=th.float64)
+    with th.no_grad():
+        both = builder(samples, actor, critic2)
+        singles = [builder(samples, actor, lambda o, a, q=q: (q(th.cat([o, a], 1)),)) for q in critic2.qs]
+    expected = th.minimum(singles[0].target, singles[1].target)
+    np.testing.assert_allclose(both.target.numpy(), expected.numpy(), rtol=1e-12)
+
+
+def test_functional_compute_targets_equals_builder():
+    from sb3_irp.irp.targets import compute_targets
+
+    spec = WorldSpec()
+    actor, critic = make_nets(spec)
+    samples = make_samples(spec, 16, seed=3, dtype=th.float32)
+    with th.no_grad():
+        a = compute_targets(samples, actor, critic, spec, GAMMA, "rp", False, 10)
+        b = TargetBuilder(spec, GAMMA, "rp", False, 10)(samples, actor, critic)
+    assert th.equal(a.target, b.target)
+
+
+# ---------------------------------------------------------------------------------------- UP
+def test_covariances_equal_filterpy_predict():
+    spec = WorldSpec()
+    u = spec.uncertainty
+    ego_cov, others_cov = spec.covariances()
+    assert ego_cov.shape == others_cov.shape == (spec.prediction_steps + 1, 4, 4)
+    for cov, pos, vel, acc_s, acc_d in (
+        (ego_cov, u.ego_pos_std, u.ego_vel_std, u.ego_acc_std_s, u.ego_acc_std_d),
+        (others_cov, u.others_pos_std, u.others_vel_std, u.others_acc_std_s, u.others_acc_std_d),
+    ):
+        kf = KalmanFilter(dim_x=4, dim_z=2)
+        kf.F = transition_matrix(spec.dt)
+        kf.Q = process_noise(spec.dt, acc_s, acc_d)
+        kf.P = np.diag([pos**2, pos**2, vel**2, vel**2])
+        np.testing.assert_allclose(cov[0], kf.P)
+        for k in range(1, spec.prediction_steps + 1):
+            kf.predict()
+            np.testing.assert_allclose(cov[k], kf.P, rtol=1e-12, atol=1e-15)
+    # the builder indexes the same covariances by step
+    builder = TargetBuilder(spec, GAMMA, "irp", True, 30, dtype=th.float64)
+    np.testing.assert_allclose(builder.ego_cov.numpy(), ego_cov[:31, :2, :2])
+    np.testing.assert_allclose(builder.others_cov.numpy(), others_cov[:31, :2, :2])
+
+
+def test_inflated_sizes_grow_with_horizon():
+    spec = WorldSpec()
+    ego_cov, others_cov = spec.covariances()
+    for cov in (ego_cov, others_cov):
+        for heading in (0.0, 0.3, -1.0):
+            length, width = inflate_size(np.full(31, 4.5), np.full(31, 1.8), np.full(31, heading), cov, 2.0)
+            assert np.all(np.diff(length) > 0) and np.all(np.diff(width) > 0)
+            assert length[0] > 4.5 and width[0] > 1.8
+
+
+def _single_sample(ego, others_now, mask, road, action, spec, reward0=0.5):
+    """One-sample batch whose others keep ``others_now`` at every step (static obstacle)."""
+    h1 = spec.prediction_steps + 1
+    others = np.repeat(np.asarray(others_now, dtype=np.float64)[:, None, :], h1, axis=1)
+
+    def t(x):
+        return th.as_tensor(np.asarray(x, dtype=np.float64))[None]
+
+    obs = th.zeros(1, spec.obs_dim, dtype=th.float64)
+    return WorldReplayBufferSamples(
+        obs,
+        t(action),
+        obs,
+        th.zeros(1, 1, dtype=th.float64),
+        th.full((1, 1), reward0, dtype=th.float64),
+        None,
+        t(ego),
+        t(others),
+        t(mask),
+        t(road),
+    )
+
+
+def test_near_miss_is_safe_for_rp_and_a_collision_under_up():
+    """Ego keeps its lane at constant speed past a parked car whose box is 0.3 m beside the ego's."""
+    spec_up = WorldSpec(inflate_observation=True)
+    spec = WorldSpec()
+    v = 10.0
+    ego = np.array([0.0, 0.0, 0.0, 0.0, v, 0.0, 0.0, 4.5, 1.8])
+    # straight action: T = 3 s, d_target = 0, s_target = s + T v, s_dot_target = v
+    from sb3_irp.world import action_from_goal
+
+    action = action_from_goal(np.array([3.0, 0.0, 3.0 * v, v]), ego, spec)
+    assert np.all(np.abs(action) <= 1.0)
+    gap = 0.3
+    parked = np.zeros((spec.max_others, 7))
+    parked[0] = [15.0, 1.8 / 2 + gap + 1.8 / 2, 0.0, 4.5, 1.8, 0.0, 0.0]
+    mask = np.zeros(spec.max_others)
+    mask[0] = 1.0
+    road = np.array([16.7, 10.0, -6.0, 6.0, 400.0, 4.0])
+    outs = {}
+    for name, s, up in (("rp", spec, False), ("rp_up", spec_up, True)):
+        actor, critic = make_nets(s)
+        samples = _single_sample(ego, parked, mask, road, action, s)
+        with th.no_grad():
+            outs[name] = TargetBuilder(s, GAMMA, "rp", up, 30, dtype=th.float64)(samples, actor, critic)
+    assert not bool(outs["rp"].ended_collision[0])
+    assert bool(outs["rp_up"].ended_collision[0])
+    assert float(outs["rp_up"].predicted_return[0]) < float(outs["rp"].predicted_return[0]) - 3.0
+    assert float(outs["rp_up"].bootstrap[0]) == 0.0
