@@ -1,0 +1,770 @@
+"""The IRP environment: a straight 3-lane road in highway-env, Frenet world state, trajectory-goal actions.
+
+One class, :class:`IRPEnv`, implements all four scenarios of the paper (``envs/scenarios.py`` only
+changes counts and the target lane). The data layout is fixed by ``docs/architecture.md``.
+
+Per policy step (``dt = 1 / policy_frequency``, default 0.1 s):
+
+1. ``action="goal"``: the action ``[-1, 1]^4`` becomes a goal ``(T, d, s, s_dot)`` through
+   :func:`sb3_irp.world.goal_from_action` and a Werling plan through :func:`sb3_irp.world.plan`, both
+   anchored at the *planning start state* (below). For each of the ``simulation_frequency /
+   policy_frequency`` substeps the ego is either placed exactly on the plan (``perfect_tracking``) or
+   driven by :class:`envs.tracking.PlanTracker`'s ``(acceleration, steering)`` plus actuation noise.
+   ``action="control"`` (baseline 1): the action is ``(acceleration, steering)`` scaled by
+   ``control_ranges`` (default +-5 m/s^2, +-0.2 rad), plus actuation noise, held for the policy step.
+2. The true world after the step gives the reward: :func:`sb3_irp.world.reward` on the true ego at
+   ``t`` and ``t+1`` and the true participants at ``t+1`` (the one reward implementation; its
+   ``collided`` / ``offroad`` flags terminate the episode).
+3. Perception: localization noise on the ego, detection noise on the others, a sensor range, ``K``
+   slots sorted by distance, predictions over ``H`` steps -> the world of ``info["world"]`` and the
+   observation ``features(world)`` (with Minkowski-inflated sizes when ``uncertainty=True``).
+
+**Planning start state.** Tracked mode re-plans from the *perceived* ``s, d, s_dot, d_dot`` (what a
+real planner would use) but takes ``s_ddot, d_ddot`` from the previous plan at ``dt``: accelerations
+are not measured, and re-planning from the bicycle's instantaneous accelerations would feed tracking
+transients back into the plan. Perfect-tracking mode re-plans from the previous plan's state at
+``dt`` (which *is* the true state): re-planning from a measured state would lose ``d_ddot``
+(``/work/shared/DESIGN.md``). The goal is anchored at the same start state, so an action means the
+same manoeuvre relative to where the plan starts.
+
+**Collisions** are those of the world model (oriented boxes at policy steps). The ego is not
+collidable in highway-env's physics (no push-backs); the other participants still collide with
+each other the highway-env way.
+
+**Randomness.** Everything is drawn from ``self.np_random`` (seeded by ``reset(seed=...)``): the
+scene directly, and two child generators drawn from it at reset: one for traffic behaviour (the road's
+``np_random``: random lane changes) and one for sensor/actuation noise. Keeping them apart lets the
+oracle predictor replay the traffic's random decisions exactly on a copy of the road.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from highway_env.envs.common.abstract import AbstractEnv
+
+from envs import predictors
+from envs.rendering import IRPViewer
+from envs.vehicles import LANE_WIDTH, EgoVehicle, ParkedVehicle, RandomLaneChangeVehicle, StraightRoad
+from sb3_irp.world import advance, evaluate, features, goal_from_action, inflate_world, plan, reward
+from sb3_irp.world.layout import (
+    EGO_D,
+    EGO_D_DDOT,
+    EGO_D_DOT,
+    EGO_DIM,
+    EGO_HEADING,
+    EGO_S,
+    EGO_S_DDOT,
+    EGO_S_DOT,
+    OTH_D,
+    OTH_S,
+    OTHER_DIM,
+    P_D_DDOT,
+    P_S_DDOT,
+    ROAD_DIM,
+    ActionRanges,
+    RewardWeights,
+    UncertaintyModel,
+    WorldSpec,
+)
+
+DEG = math.pi / 180.0
+KMH = 1.0 / 3.6
+
+PREDICTORS = ("constant_velocity", "lane_following", "oracle")
+
+
+# ---------------------------------------------------------------------------------------------------
+# configuration
+# ---------------------------------------------------------------------------------------------------
+def irp_default_config() -> dict[str, Any]:
+    """The IRP-specific configuration keys and their defaults (SI units: m, s, m/s, rad).
+
+    ``action``: ``"goal"`` (trajectory goal in ``[-1, 1]^4``) or ``"control"`` (``[-1, 1]^2`` ->
+    acceleration, steering; baseline 1).
+    ``simulation_frequency`` / ``policy_frequency`` (Hz): bicycle integration and decision rates; the
+    policy step ``dt = 1 / policy_frequency`` is the world model's ``dt``.
+    ``duration`` (s): time limit (truncation, failure).
+    ``lanes_count``, ``road_length`` (m), ``speed_limit`` (m/s, also the desired speed ``v_des``).
+    ``ego_start_s`` (m): initial ``s`` of the ego; ``goal_distance`` (m): the goal is that far ahead.
+    ``target_lane``: ``"ego"`` (the lane the ego spawns in) or ``"neighbour"`` (a random adjacent lane).
+    ``obstacles_count`` / ``traffic_count``: *maximum* numbers of static obstacles (parked cars, in the
+    ego lane) and traffic participants; each episode draws the count uniformly in ``[1, max]`` (0 if
+    the maximum is 0).
+    ``obstacle_s_range`` (m, relative to the ego start), ``obstacle_lateral_deviation`` (m) and
+    ``obstacle_heading_deviation`` (rad): uniform spawn ranges of obstacles.
+    ``traffic_s_range`` (m, relative to the ego start; traffic spawns on any lane at a lane centre),
+    ``traffic_speed`` (m/s): initial and target speed range; ``lane_change_probability``: probability
+    that a traffic participant starts a (safe) random lane change at each 1 s decision.
+    ``spawn_lateral_deviation`` (m), ``spawn_heading_deviation`` (rad), ``spawn_speed`` (m/s): the
+    ego's spawn ranges (paper: +-1.5 m, +-20 deg, 5-15 km/h).
+    ``max_others`` (K slots), ``prediction_steps`` (H), ``predictor`` (``"constant_velocity"``,
+    ``"lane_following"`` or ``"oracle"``), ``sensor_range`` (m).
+    ``perfect_tracking``: place the ego exactly on the plan (no tracker, no actuation noise).
+    ``uncertainty``: observations carry Minkowski-inflated sizes (IRP+UP); ``k_sigma``: inflation in
+    standard deviations.
+    Noise standard deviations (all may be 0): ``localization_noise`` (``position`` m, ``heading`` rad,
+    ``velocity`` m/s, on the ego), ``actuation_noise`` (``acceleration`` m/s^2, ``steering`` rad, per
+    simulation step), ``detection_noise`` (``position``, ``heading``, ``velocity`` of the others).
+    Model-only stds for the uncertainty propagation: ``tracking_error`` (``acceleration_s``,
+    ``acceleration_d`` m/s^2, the tracker's own error) and ``prediction_error`` (same keys: unknown lane
+    changes and speed changes of the others).
+    ``reward``: :class:`~sb3_irp.world.layout.RewardWeights` fields; ``action_ranges``:
+    :class:`~sb3_irp.world.layout.ActionRanges` fields; ``control_ranges``: ``acceleration`` (m/s^2)
+    and ``steering`` (rad) magnitudes of the control action. The steering range is +-0.2 rad, not
+    highway-env's +-pi/4: at 14 m/s, 0.2 rad already gives ~7 m/s^2 of lateral acceleration
+    (``v^2 tan(delta) / L``); the rest of highway-env's range is physically meaningless and would make
+    almost every random or untrained action spin the car off the road.
+
+    Dict-valued keys are merged one level deep by :meth:`IRPEnv.configure` (``{"actuation_noise":
+    {"steering": 0}}`` keeps the other entries).
+    """
+    return {
+        "action": "goal",
+        "simulation_frequency": 20,
+        "policy_frequency": 10,
+        "duration": 30.0,
+        "lanes_count": 3,
+        "road_length": 400.0,
+        "speed_limit": 50.0 * KMH,
+        "ego_start_s": 60.0,
+        "goal_distance": 130.0,
+        "target_lane": "ego",
+        "obstacles_count": 0,
+        "traffic_count": 0,
+        "obstacle_s_range": [25.0, 115.0],
+        "obstacle_lateral_deviation": 0.5,
+        "obstacle_heading_deviation": 20.0 * DEG,
+        "traffic_s_range": [-40.0, 120.0],
+        "traffic_speed": [8.0, 13.0],
+        "lane_change_probability": 0.2,
+        "spawn_lateral_deviation": 1.5,
+        "spawn_heading_deviation": 20.0 * DEG,
+        "spawn_speed": [5.0 * KMH, 15.0 * KMH],
+        "max_others": 5,
+        "prediction_steps": 30,
+        "predictor": "constant_velocity",
+        "sensor_range": 100.0,
+        "perfect_tracking": False,
+        "uncertainty": False,
+        "k_sigma": 2.0,
+        "localization_noise": {"position": 0.1, "heading": 0.01, "velocity": 0.1},
+        "actuation_noise": {"acceleration": 0.3, "steering": 0.005},
+        "detection_noise": {"position": 0.2, "heading": 0.02, "velocity": 0.2},
+        "tracking_error": {"acceleration_s": 0.2, "acceleration_d": 0.2},
+        "prediction_error": {"acceleration_s": 0.5, "acceleration_d": 0.5},
+        "reward": dataclasses.asdict(RewardWeights()),
+        "action_ranges": dataclasses.asdict(ActionRanges()),
+        "control_ranges": {"acceleration": 5.0, "steering": 0.2},
+    }
+
+
+def _err(key: str, value: Any, why: str) -> ValueError:
+    return ValueError(f"config key {key!r}: {why}, got {value!r}")
+
+
+def _number(key: str, value: Any, lo: float | None = None, hi: float | None = None, lo_open: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise _err(key, value, "expected a number")
+    v = float(value)
+    if not math.isfinite(v):
+        raise _err(key, value, "expected a finite number")
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise _err(key, value, f"expected a value {'>' if lo_open else '>='} {lo}")
+    if hi is not None and v > hi:
+        raise _err(key, value, f"expected a value <= {hi}")
+    return v
+
+
+def _integer(key: str, value: Any, lo: int, hi: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise _err(key, value, "expected an integer")
+    if value < lo or (hi is not None and value > hi):
+        raise _err(key, value, f"expected an integer in [{lo}, {hi if hi is not None else 'inf'}]")
+    return int(value)
+
+
+def _interval(key: str, value: Any, lo: float | None = None) -> tuple[float, float]:
+    if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
+        raise _err(key, value, "expected [low, high]")
+    a, b = (_number(key, v, lo) for v in value)
+    if a > b:
+        raise _err(key, value, "expected low <= high")
+    return a, b
+
+
+def _choice(key: str, value: Any, options: tuple[str, ...]) -> str:
+    if value not in options:
+        raise _err(key, value, f"expected one of {options}")
+    return value
+
+
+def _flag(key: str, value: Any) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise _err(key, value, "expected True or False")
+    return bool(value)
+
+
+def validate_config(config: dict[str, Any]) -> None:
+    """Raise ``ValueError`` naming the key and value of the first invalid IRP setting."""
+    c = config
+    _choice("action", c["action"], ("goal", "control"))
+    sim = _integer("simulation_frequency", c["simulation_frequency"], 1)
+    pol = _integer("policy_frequency", c["policy_frequency"], 1)
+    if sim % pol:
+        raise _err("simulation_frequency", sim, f"must be a multiple of policy_frequency ({pol})")
+    _number("duration", c["duration"], 0.0, lo_open=True)
+    lanes = _integer("lanes_count", c["lanes_count"], 1, 10)
+    length = _number("road_length", c["road_length"], 0.0, lo_open=True)
+    _number("speed_limit", c["speed_limit"], 0.0, lo_open=True)
+    s0 = _number("ego_start_s", c["ego_start_s"], 0.0)
+    goal = _number("goal_distance", c["goal_distance"], 0.0, lo_open=True)
+    if s0 + goal >= length:
+        raise _err("road_length", length, "the road must continue past the goal (ego_start_s + goal_distance)")
+    if _choice("target_lane", c["target_lane"], ("ego", "neighbour")) == "neighbour" and lanes < 2:
+        raise _err("target_lane", "neighbour", "needs lanes_count >= 2")
+    _integer("obstacles_count", c["obstacles_count"], 0, 20)
+    _integer("traffic_count", c["traffic_count"], 0, 50)
+    lo, _ = _interval("obstacle_s_range", c["obstacle_s_range"])
+    _number("obstacle_lateral_deviation", c["obstacle_lateral_deviation"], 0.0, 0.5 * LANE_WIDTH)
+    _number("obstacle_heading_deviation", c["obstacle_heading_deviation"], 0.0, math.pi / 2)
+    lo, hi = _interval("traffic_s_range", c["traffic_s_range"])
+    if s0 + lo < 0.0:
+        raise _err("traffic_s_range", c["traffic_s_range"], f"traffic would spawn before the road starts (ego_start_s {s0})")
+    _interval("traffic_speed", c["traffic_speed"], 0.0)
+    _number("lane_change_probability", c["lane_change_probability"], 0.0, 1.0)
+    _number("spawn_lateral_deviation", c["spawn_lateral_deviation"], 0.0, LANE_WIDTH)
+    _number("spawn_heading_deviation", c["spawn_heading_deviation"], 0.0, math.pi / 2)
+    _interval("spawn_speed", c["spawn_speed"], 0.0)
+    _integer("max_others", c["max_others"], 1, 64)
+    _integer("prediction_steps", c["prediction_steps"], 1, 1000)
+    _choice("predictor", c["predictor"], PREDICTORS)
+    _number("sensor_range", c["sensor_range"], 0.0, lo_open=True)
+    _flag("perfect_tracking", c["perfect_tracking"])
+    _flag("uncertainty", c["uncertainty"])
+    _number("k_sigma", c["k_sigma"], 0.0)
+    for group in ("localization_noise", "actuation_noise", "detection_noise", "tracking_error", "prediction_error"):
+        for name, value in c[group].items():
+            _number(f"{group}.{name}", value, 0.0)
+    for name, value in c["reward"].items():
+        _number(f"reward.{name}", value)
+    r = c["action_ranges"]
+    t_min = _number("action_ranges.t_min", r["t_min"], 0.0, lo_open=True)
+    _number("action_ranges.t_max", r["t_max"], t_min)
+    _number("action_ranges.d_max", r["d_max"], 0.0, lo_open=True)
+    _number("action_ranges.v_max", r["v_max"], 0.0, lo_open=True)
+    _number("action_ranges.ds_margin", r["ds_margin"], 0.0)
+    _number("control_ranges.acceleration", c["control_ranges"]["acceleration"], 0.0, lo_open=True)
+    _number("control_ranges.steering", c["control_ranges"]["steering"], 0.0, math.pi / 4)
+
+
+# ---------------------------------------------------------------------------------------------------
+# environment
+# ---------------------------------------------------------------------------------------------------
+class IRPEnv(AbstractEnv):
+    """Trajectory-goal driving on a straight road (see the module docstring and ``docs/architecture.md``).
+
+    ``env.unwrapped.world_spec`` is the :class:`~sb3_irp.world.layout.WorldSpec` built from the config.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    # ------------------------------------------------------------------ configuration
+    @classmethod
+    def default_config(cls) -> dict:
+        config = super().default_config()
+        for key in ("observation", "other_vehicles_type"):  # not used: custom spaces and vehicles
+            config.pop(key, None)
+        config.update(irp_default_config())
+        config.update({"screen_width": 800, "screen_height": 200, "scaling": 5.5, "centering_position": [0.3, 0.5]})
+        return config
+
+    def configure(self, config: dict | None) -> None:
+        """Update the config: unknown keys raise ``ValueError``; dict values are merged one level deep.
+
+        The new config is validated as a whole (``ValueError`` naming key and value) before it replaces
+        the old one.
+        """
+        if config:
+            if not isinstance(config, dict):
+                raise ValueError(f"config must be a dict, got {type(config).__name__}")
+            new = dict(self.config)
+            for key, value in config.items():
+                if key not in new:
+                    raise ValueError(f"unknown config key {key!r} for {type(self).__name__}")
+                default = new[key]
+                if isinstance(default, dict):
+                    if not isinstance(value, dict):
+                        raise _err(key, value, "expected a dict")
+                    for sub in value:
+                        if sub not in default:
+                            raise ValueError(f"unknown config key {key}.{sub!r} for {type(self).__name__}")
+                    new[key] = {**default, **value}
+                else:
+                    new[key] = value
+            validate_config(new)
+            self.config = new
+        else:
+            validate_config(self.config)
+        super().configure(None)  # highway-env's offscreen-rendering bookkeeping
+
+    def make_world_spec(self) -> WorldSpec:
+        """The :class:`WorldSpec` of the current config (noise stds -> uncertainty model)."""
+        c = self.config
+        loc, act, det = c["localization_noise"], c["actuation_noise"], c["detection_noise"]
+        trk, pred = c["tracking_error"], c["prediction_error"]
+        if c["perfect_tracking"] and c["action"] == "goal":
+            acc_s = acc_d = 0.0  # the ego is exactly on its plan
+        else:
+            # lateral acceleration of a steering error: v^2 tan(delta) / L at the desired speed
+            lat_from_steer = c["speed_limit"] ** 2 * math.tan(act["steering"]) / EgoVehicle.LENGTH
+            acc_s = math.hypot(act["acceleration"], trk["acceleration_s"])
+            acc_d = math.hypot(lat_from_steer, trk["acceleration_d"])
+        unc = UncertaintyModel(
+            ego_pos_std=loc["position"],
+            ego_vel_std=loc["velocity"],
+            ego_acc_std_s=acc_s,
+            ego_acc_std_d=acc_d,
+            others_pos_std=det["position"],
+            others_vel_std=det["velocity"],
+            others_acc_std_s=pred["acceleration_s"],
+            others_acc_std_d=pred["acceleration_d"],
+            k_sigma=c["k_sigma"],
+        )
+        return WorldSpec(
+            dt=1.0 / c["policy_frequency"],
+            max_others=c["max_others"],
+            prediction_steps=c["prediction_steps"],
+            reward=RewardWeights(**c["reward"]),
+            actions=ActionRanges(**c["action_ranges"]),
+            uncertainty=unc,
+            inflate_observation=bool(c["uncertainty"]),
+        )
+
+    def define_spaces(self) -> None:
+        """Observation ``Box(-clip, clip, (obs_dim,))``; action ``Box(-1, 1, (4,))`` or ``(2,)`` (control).
+
+        Rebuilt only when the action type or ``max_others`` change, so seeded action spaces survive resets.
+        """
+        spec = self.make_world_spec()
+        key = (self.config["action"], spec.obs_dim, spec.scales.clip)
+        if self.action_space is None or getattr(self, "_spaces_key", None) != key:
+            clip = spec.scales.clip
+            self.observation_space = spaces.Box(-clip, clip, shape=(spec.obs_dim,), dtype=np.float32)
+            n = 4 if self.config["action"] == "goal" else 2
+            self.action_space = spaces.Box(-1.0, 1.0, shape=(n,), dtype=np.float32)
+            self._spaces_key = key
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        gym.Env.reset(self, seed=seed, options=options)
+        if options:
+            unknown = set(options) - {"config"}
+            if unknown:
+                raise ValueError(f"unknown reset option(s) {sorted(unknown)}; only 'config' is supported")
+            if "config" in options:
+                self.configure(options["config"])
+        self.update_metadata()
+        self.define_spaces()
+        self.time = self.steps = 0
+        self.done = False
+        self._reset()
+        if self.render_mode == "human":
+            self.render()
+        return self._obs, {"world": self._world}
+
+    def _reset(self) -> None:
+        c = self.config
+        rng = self.np_random
+        self.world_spec = spec = self.make_world_spec()
+        self._n_sub = c["simulation_frequency"] // c["policy_frequency"]
+        self._dt = spec.dt
+        self._dt_sim = 1.0 / c["simulation_frequency"]
+        self._sub_taus = self._dt_sim * np.arange(1, self._n_sub + 1, dtype=np.float64)
+        self._ego_cov0, self._others_cov0 = (cov[0] for cov in spec.covariances())
+        self._traffic_rng = np.random.default_rng(int(rng.integers(2**63)))
+        self._noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+        loc, det = c["localization_noise"], c["detection_noise"]
+        self._ego_noise_std = np.array([loc["position"], loc["position"], loc["heading"], loc["velocity"], loc["velocity"]])
+        self._others_noise_std = np.array(
+            [det["position"], det["position"], det["heading"], 0.0, 0.0, det["velocity"], det["velocity"]]
+        )
+        self._act_noise_std = (c["actuation_noise"]["acceleration"], c["actuation_noise"]["steering"])
+
+        self.road = road = StraightRoad(
+            c["lanes_count"], c["road_length"], c["speed_limit"], self._traffic_rng, record_history=c["show_trajectories"]
+        )
+        lanes = c["lanes_count"]
+        ego_lane = int(rng.integers(lanes))
+        if c["target_lane"] == "neighbour":
+            options = [i for i in (ego_lane - 1, ego_lane + 1) if 0 <= i < lanes]
+            target_lane = int(options[int(rng.integers(len(options)))])
+        else:
+            target_lane = ego_lane
+        self.ego_lane, self.target_lane = ego_lane, target_lane
+        self._y_ref = float(road.lane_centres[target_lane])
+        y_lo, y_hi = road.edges_y()
+        s0 = c["ego_start_s"]
+        self._road_vec = np.array(
+            [c["speed_limit"], c["speed_limit"], y_lo - self._y_ref, y_hi - self._y_ref, s0 + c["goal_distance"], LANE_WIDTH],
+            dtype=np.float32,
+        )
+        assert self._road_vec.shape == (ROAD_DIM,)
+
+        # ego
+        dev, hdev = c["spawn_lateral_deviation"], c["spawn_heading_deviation"]
+        y = road.lane_centres[ego_lane] + rng.uniform(-dev, dev)
+        heading = rng.uniform(-hdev, hdev)
+        speed = rng.uniform(*c["spawn_speed"])
+        ego = EgoVehicle(road, [s0, y], heading, speed)
+        road.vehicles.append(ego)
+        self.vehicle = ego
+        placed = [_Footprint(s0, y, heading, ego.LENGTH, ego.WIDTH, speed, road.lane_id_at(y))]
+        self._spawn_obstacles(road, ego_lane, placed)
+        self._spawn_traffic(road, placed)
+        self._others = road.vehicles[1:]
+
+        if c["action"] == "goal" and not c["perfect_tracking"]:
+            from envs.tracking import PlanTracker  # lazy: only the tracked mode needs it
+
+            if getattr(self, "_tracker", None) is None or self._tracker.dt != self._dt_sim:
+                self._tracker = PlanTracker(self._dt_sim, length=ego.LENGTH)
+            self._tracker.reset()
+        self._plan = None
+        self._plan_acc = None  # (s_ddot, d_ddot) of the current plan at dt: acceleration of the next start
+        self._episode_return = 0.0
+        self._episode_steps = 0
+        self._true_ego = ego.frenet(self._y_ref, np.empty(EGO_DIM))
+        self._perceive()
+
+    def _spawn_obstacles(self, road: StraightRoad, lane: int, placed: list[_Footprint]) -> None:
+        c, rng = self.config, self.np_random
+        n = _draw_count(rng, c["obstacles_count"])
+        lo, hi = c["obstacle_s_range"]
+        dev, hdev = c["obstacle_lateral_deviation"], c["obstacle_heading_deviation"]
+        s0 = c["ego_start_s"]
+        for _ in range(n):
+            for _attempt in range(200):
+                x = s0 + rng.uniform(lo, hi)
+                y = road.lane_centres[lane] + rng.uniform(-dev, dev)
+                h = rng.uniform(-hdev, hdev)
+                f = _Footprint(x, y, h, ParkedVehicle.LENGTH, ParkedVehicle.WIDTH, 0.0, lane)
+                if all(f.clear_of(p) for p in placed):
+                    placed.append(f)
+                    road.vehicles.append(ParkedVehicle(road, [x, y], h))
+                    break
+
+    def _spawn_traffic(self, road: StraightRoad, placed: list[_Footprint]) -> None:
+        c, rng = self.config, self.np_random
+        n = _draw_count(rng, c["traffic_count"])
+        lo, hi = c["traffic_s_range"]
+        s0 = c["ego_start_s"]
+        for _ in range(n):
+            for _attempt in range(200):
+                lane = int(rng.integers(road.lanes_count))
+                x = s0 + rng.uniform(lo, hi)
+                speed = rng.uniform(*c["traffic_speed"])
+                y = float(road.lane_centres[lane])
+                f = _Footprint(x, y, 0.0, RandomLaneChangeVehicle.LENGTH, RandomLaneChangeVehicle.WIDTH, speed, lane)
+                if all(f.clear_of(p) for p in placed):
+                    placed.append(f)
+                    v = RandomLaneChangeVehicle(
+                        road, [x, y], 0.0, speed, target_speed=speed, lane_change_probability=c["lane_change_probability"]
+                    )
+                    road.vehicles.append(v)
+                    break
+
+    # ------------------------------------------------------------------ step
+    def step(self, action):
+        a = self._check_action(action)
+        c = self.config
+        ego: EgoVehicle = self.vehicle
+        road = self.road
+        goal_mode = c["action"] == "goal"
+        perfect = goal_mode and c["perfect_tracking"]
+        y_ref = self._y_ref
+        noise = self._noise_rng
+        sa, sd = self._act_noise_std
+        states = None
+        if goal_mode:
+            start = self._planning_start()
+            goal = goal_from_action(a, start, self.world_spec)
+            p = plan(start, goal)
+            self._plan, self._goal = p, goal
+            if perfect:
+                states = advance(start, p, self._sub_taus)  # [n_sub, 9]
+            else:
+                e = evaluate(p, self._dt)
+                self._plan_acc = (float(e[P_S_DDOT]), float(e[P_D_DDOT]))
+        else:
+            rng_c = c["control_ranges"]
+            acc_cmd, steer_cmd = float(a[0]) * rng_c["acceleration"], float(a[1]) * rng_c["steering"]
+
+        for i in range(self._n_sub):
+            if perfect:
+                st = states[i]
+                ego.set_next_state(
+                    float(st[EGO_S]),
+                    float(st[EGO_D]) + y_ref,
+                    float(st[EGO_HEADING]),
+                    math.hypot(st[EGO_S_DOT], st[EGO_D_DOT]),
+                )
+            else:
+                if goal_mode:
+                    state = np.array([ego.position[0], ego.position[1], ego.heading, ego.speed])
+                    acc_cmd, steer_cmd = self._tracker.control(state, p, i * self._dt_sim, y_ref)
+                na, nd = noise.standard_normal(2)
+                ego.action["acceleration"] = acc_cmd + sa * na
+                ego.action["steering"] = steer_cmd + sd * nd
+            road.act()
+            road.step(self._dt_sim)
+            self.steps += 1
+            if i < self._n_sub - 1:
+                self._automatic_rendering()
+        self.enable_auto_render = False
+        self.time += self._dt
+
+        prev_true = self._true_ego
+        if perfect:
+            self._true_ego = np.array(states[-1], dtype=np.float64)
+        else:
+            self._true_ego = ego.frenet(y_ref, np.empty(EGO_DIM))
+        true_others = self._true_others()
+        r, collided, offroad = reward(
+            prev_true.astype(np.float32),
+            self._true_ego.astype(np.float32),
+            true_others.astype(np.float32),
+            np.ones(true_others.shape[0], dtype=np.float32),
+            self._road_vec,
+            self.world_spec,
+        )
+        r, collided, offroad = float(r), bool(collided), bool(offroad)
+        self._perceive(true_others)
+
+        terminated = collided or offroad
+        reached = bool(self._true_ego[EGO_S] >= self._road_vec[4])
+        timeout = self.time >= c["duration"] - 1e-9
+        truncated = (not terminated) and (reached or timeout)
+        self._episode_return += r
+        self._episode_steps += 1
+        info: dict[str, Any] = {"world": self._world}
+        if terminated or truncated:
+            success = truncated and reached and abs(self._true_ego[EGO_D]) <= self.world_spec.success_lateral_tolerance
+            info.update(
+                is_success=bool(success),
+                is_collision=collided,
+                is_offroad=offroad,
+                avg_reward_per_step=self._episode_return / self._episode_steps,
+            )
+        if self.render_mode == "human":
+            self.render()
+        return self._obs, r, terminated, truncated, info
+
+    def _check_action(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        shape = self.action_space.shape
+        if a.shape != shape:
+            if a.size != shape[0]:
+                raise ValueError(f"action must have shape {shape}, got {a.shape}")
+            a = a.reshape(shape)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite (no NaN/inf), got action={a.tolist()}")
+        return np.clip(a, -1.0, 1.0)
+
+    def _planning_start(self) -> np.ndarray:
+        if self.config["perfect_tracking"]:
+            return self._true_ego  # = the previous plan's state at dt
+        start = self._perceived_ego.copy()
+        if self._plan_acc is not None:
+            start[EGO_S_DDOT], start[EGO_D_DDOT] = self._plan_acc
+        return start
+
+    # ------------------------------------------------------------------ world state
+    def _true_others(self) -> np.ndarray:
+        """``[N, 7]`` true states of all other participants (fixed order)."""
+        y_ref = self._y_ref
+        rows = []
+        for v in self._others:
+            beta = math.atan(0.5 * math.tan(float(v.action["steering"])))
+            psi = v.heading + beta
+            rows.append(
+                (
+                    v.position[0],
+                    v.position[1] - y_ref,
+                    v.heading,
+                    v.LENGTH,
+                    v.WIDTH,
+                    v.speed * math.cos(psi),
+                    v.speed * math.sin(psi),
+                )
+            )
+        if not rows:
+            return np.zeros((0, OTHER_DIM))
+        return np.array(rows, dtype=np.float64)
+
+    def _perceive(self, true_others: np.ndarray | None = None) -> None:
+        """Noisy perception + prediction of the current true world -> ``self._world``, ``self._obs``."""
+        spec = self.world_spec
+        k_slots, h = spec.max_others, spec.prediction_steps
+        if true_others is None:
+            true_others = self._true_others()
+        noise = self._noise_rng
+        ego = self._true_ego.copy()
+        ego[[EGO_S, EGO_D, EGO_HEADING, EGO_S_DOT, EGO_D_DOT]] += noise.standard_normal(5) * self._ego_noise_std
+        self._perceived_ego = ego
+        n = true_others.shape[0]
+        others = np.zeros((k_slots, h + 1, OTHER_DIM), dtype=np.float32)
+        mask = np.zeros(k_slots, dtype=np.float32)
+        if n:
+            error = noise.standard_normal((n, OTHER_DIM)) * self._others_noise_std
+            perceived = true_others + error
+            dist = np.hypot(perceived[:, OTH_S] - ego[EGO_S], perceived[:, OTH_D] - ego[EGO_D])
+            idx = np.flatnonzero(dist <= self.config["sensor_range"])
+            idx = idx[np.argsort(dist[idx], kind="stable")][:k_slots]
+            m = idx.size
+            if m:
+                predictor = self.config["predictor"]
+                if predictor == "constant_velocity":
+                    pred = predictors.constant_velocity(perceived[idx], h, spec.dt)
+                elif predictor == "lane_following":
+                    centres = self.road.lane_centres - self._y_ref
+                    pred = predictors.lane_following(perceived[idx], h, spec.dt, centres, RandomLaneChangeVehicle.TAU_LATERAL)
+                else:
+                    pred = self._oracle_future()[idx] + error[idx][:, None, :]
+                others[:m] = pred
+                mask[:m] = 1.0
+        ego32 = ego.astype(np.float32)
+        self._world = {"ego": ego32, "others": others, "mask": mask, "road": self._road_vec.copy()}
+        obs_ego, obs_others = ego32, others[:, 0]
+        if spec.inflate_observation:
+            obs_ego, obs_others = inflate_world(ego32, obs_others, self._ego_cov0, self._others_cov0, spec.uncertainty.k_sigma)
+        self._obs = np.asarray(features(obs_ego, obs_others, mask, self._road_vec, spec), dtype=np.float32)
+
+    def _oracle_future(self) -> np.ndarray:
+        """``[N, H+1, 7]`` true future of the others, simulated on a deep copy of the road.
+
+        The copy carries the traffic generator's state, so random lane changes happen as they will in
+        the real simulation; the ego in the copy follows its current plan exactly (or, without a plan,
+        keeps its last control input). The prediction is therefore exact for participants that do not
+        react to the ego (parked cars, vehicles not interacting with it) and sees the true future:
+        use it for tests and upper bounds, not as a realistic predictor. Cost: ~20 ms per step
+        (H = 30 policy steps of the full simulation).
+        """
+        spec = self.world_spec
+        h, n_sub = spec.prediction_steps, self._n_sub
+        road = copy.deepcopy(self.road, memo={id(self.road.network): self.road.network})
+        ego_copy: EgoVehicle = road.vehicles[0]
+        others = road.vehicles[1:]
+        y_ref = self._y_ref
+        states = None
+        if self._plan is not None:
+            # the plan started one policy step ago (this observation is at tau = dt)
+            taus = self._dt + self._dt_sim * np.arange(1, h * n_sub + 1)
+            states = advance(self._true_ego, self._plan, taus)
+        out = np.empty((len(others), h + 1, OTHER_DIM))
+        saved, self._others = self._others, others
+        try:
+            out[:, 0] = self._true_others()
+            for k in range(h):
+                for i in range(n_sub):
+                    if states is not None:
+                        st = states[k * n_sub + i]
+                        ego_copy.set_next_state(
+                            float(st[EGO_S]),
+                            float(st[EGO_D]) + y_ref,
+                            float(st[EGO_HEADING]),
+                            math.hypot(st[EGO_S_DOT], st[EGO_D_DOT]),
+                        )
+                    road.act()
+                    road.step(self._dt_sim)
+                out[:, k + 1] = self._true_others()
+        finally:
+            self._others = saved
+        return out
+
+    # ------------------------------------------------------------------ rendering
+    def render(self):
+        if self.render_mode is None:
+            return super().render()
+        if self.viewer is None:
+            self.viewer = IRPViewer(self)
+        self.enable_auto_render = True
+        self.viewer.display()
+        if not self.viewer.offscreen:
+            self.viewer.handle_events()
+        if self.render_mode == "rgb_array":
+            return self.viewer.get_image()
+        return None
+
+    def overlay_points(self) -> dict[str, Any]:
+        """What :class:`envs.rendering.IRPViewer` draws: the plan (highway-env ``x, y``), predictions, goal."""
+        y_ref = self._y_ref
+        plan_xy = None
+        if self._plan is not None:
+            t_end = max(float(self._plan.T), self._dt) + 0.5
+            taus = np.arange(self._dt, t_end + 1e-9, self._dt)
+            e = evaluate(self._plan, taus)
+            plan_xy = np.stack([e[:, 0], e[:, 4] + y_ref], axis=-1)
+        w = self._world
+        preds = [
+            np.stack([w["others"][k, ::3, OTH_S], w["others"][k, ::3, OTH_D] + y_ref], axis=-1)
+            for k in range(w["mask"].shape[0])
+            if w["mask"][k] > 0.5
+        ]
+        return {"plan": plan_xy, "predictions": preds, "goal_x": float(self._road_vec[4]), "road_y": self.road.edges_y()}
+
+
+# ---------------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------------
+def _draw_count(rng: np.random.Generator, maximum: int) -> int:
+    """ "Up to ``maximum``": uniform in ``[1, maximum]`` (0 when ``maximum`` is 0)."""
+    return int(rng.integers(1, maximum + 1)) if maximum > 0 else 0
+
+
+@dataclasses.dataclass
+class _Footprint:
+    """A spawned box for rejection sampling (x, y highway-env; heading rad; size m; speed m/s; lane)."""
+
+    x: float
+    y: float
+    heading: float
+    length: float
+    width: float
+    speed: float
+    lane: int
+
+    #: clearance between axis-aligned bounding boxes (m): along the road, across
+    MARGIN_X = 2.0
+    MARGIN_Y = 0.3
+    #: same-lane gap (m, bumper to bumper) a follower needs: GAP_MIN + GAP_TIME * closing speed
+    GAP_MIN = 8.0
+    GAP_TIME = 2.0
+
+    def half_extents(self) -> tuple[float, float]:
+        c, s = abs(math.cos(self.heading)), abs(math.sin(self.heading))
+        return 0.5 * (self.length * c + self.width * s), 0.5 * (self.length * s + self.width * c)
+
+    def clear_of(self, other: _Footprint) -> bool:
+        """No overlap of the bounding boxes (with margins), and a safe gap when in the same lane.
+
+        Bounding boxes of the rotated rectangles contain them, so clear boxes never overlap. In the same
+        lane the follower must be able to brake comfortably for the leader (static obstacles and the slow
+        ego included): ``gap >= GAP_MIN + GAP_TIME * max(0, v_follower - v_leader)``.
+        """
+        ax, ay = self.half_extents()
+        bx, by = other.half_extents()
+        if abs(self.x - other.x) < ax + bx + self.MARGIN_X and abs(self.y - other.y) < ay + by + self.MARGIN_Y:
+            return False
+        if self.lane == other.lane:
+            lead, follow = (self, other) if self.x >= other.x else (other, self)
+            gap = lead.x - follow.x - 0.5 * (lead.length + follow.length)
+            if gap < self.GAP_MIN + self.GAP_TIME * max(0.0, follow.speed - lead.speed):
+                return False
+        return True

@@ -1,0 +1,61 @@
+"""Predictions of the other participants over the horizon (``others [N, H+1, 7]``, layout order).
+
+The env perceives every participant at ``t`` (step 0) and predicts steps ``1..H`` at the policy step
+``dt``. Two cheap analytic predictors live here (~10-20 us for a 5-car scene); the oracle, which
+simulates a copy of the road, lives in :meth:`envs.base.IRPEnv._oracle_future`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sb3_irp.world.layout import OTH_D, OTH_HEADING, OTH_S, OTH_V_D, OTH_V_S
+
+#: participants slower than this (m/s) are predicted to stand still by the lane-following predictor
+STATIC_SPEED = 0.5
+
+
+def constant_velocity(others: np.ndarray, steps: int, dt: float) -> np.ndarray:
+    """Constant Frenet velocity: ``s_k = s + k dt v_s``, ``d_k = d + k dt v_d``; heading, size, velocity kept.
+
+    :param others: ``[N, 7]`` present states.
+    :return: ``[N, steps + 1, 7]``; step 0 equals ``others``.
+    """
+    tau = dt * np.arange(steps + 1, dtype=others.dtype)
+    out = np.repeat(others[:, None, :], steps + 1, axis=1)
+    out[:, :, OTH_S] += tau * others[:, None, OTH_V_S]
+    out[:, :, OTH_D] += tau * others[:, None, OTH_V_D]
+    return out
+
+
+def lane_following(others: np.ndarray, steps: int, dt: float, lane_centres: np.ndarray, tau_lateral: float) -> np.ndarray:
+    """Lane following: ``s`` at constant ``v_s``; ``d`` decays exponentially to a lane centre.
+
+    The lateral motion is highway-env's lateral controller idealised as first order,
+    ``d_dot = -(d - c) / tau_lateral``; the centre ``c`` it converges to is therefore the lane centre
+    closest to ``d + tau_lateral * v_d`` (for a car in its lane that is its own lane; for a car
+    mid lane change, the lane it is heading to). ``v_d`` and the heading (``atan2(v_d, v_s)``) follow
+    the decay. Participants slower than :data:`STATIC_SPEED` (parked cars) stand still.
+
+    :param lane_centres: ``[L]`` lane centres in the same ``d`` frame as ``others``.
+    """
+    n = others.shape[0]
+    out = np.repeat(others[:, None, :], steps + 1, axis=1)
+    if n == 0:
+        return out
+    t = dt * np.arange(steps + 1, dtype=others.dtype)
+    v_s, v_d, d0 = others[:, OTH_V_S], others[:, OTH_V_D], others[:, OTH_D]
+    moving = np.hypot(v_s, v_d) >= STATIC_SPEED
+    aim = d0 + tau_lateral * v_d
+    centre = lane_centres[np.argmin(np.abs(aim[:, None] - lane_centres[None, :]), axis=1)].astype(others.dtype)
+    decay = np.exp(-t / tau_lateral)[None, :]  # [1, H+1]
+    d = centre[:, None] + (d0 - centre)[:, None] * decay
+    vd = -((d0 - centre) / tau_lateral)[:, None] * decay
+    s = others[:, None, OTH_S] + t[None, :] * v_s[:, None]
+    m = moving[:, None]
+    # step 0 stays the perceived present; steps 1..H follow the model
+    out[:, 1:, OTH_S] = np.where(m, s, out[:, :, OTH_S])[:, 1:]
+    out[:, 1:, OTH_D] = np.where(m, d, out[:, :, OTH_D])[:, 1:]
+    out[:, 1:, OTH_V_D] = np.where(m, vd, out[:, :, OTH_V_D])[:, 1:]
+    out[:, 1:, OTH_HEADING] = np.where(m, np.arctan2(vd, v_s[:, None]), out[:, :, OTH_HEADING])[:, 1:]
+    return out
