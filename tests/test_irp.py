@@ -1,0 +1,239 @@
+"""IRP the algorithm: construction checks, training, logging, save/load, critic error estimate."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import DDPG
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from sb3_irp import IRP, WorldReplayBuffer
+from sb3_irp.irp.fake import FakeWorldEnv
+from sb3_irp.world.layout import WorldSpec
+
+th.set_num_threads(1)
+
+
+def spec_small(inflate: bool = False) -> WorldSpec:
+    return WorldSpec(max_others=3, prediction_steps=10, inflate_observation=inflate)
+
+
+def venv(spec: WorldSpec | None = None, n: int = 1, **kwargs) -> DummyVecEnv:
+    spec = spec or spec_small()
+    return DummyVecEnv([lambda: FakeWorldEnv(spec, **kwargs)] * n)
+
+
+def small_model(env=None, **kwargs) -> IRP:
+    defaults = dict(
+        horizon=0.5, buffer_size=2000, learning_starts=30, batch_size=32, policy_kwargs=dict(net_arch=[32]), seed=0
+    )
+    defaults.update(kwargs)
+    return IRP("MlpPolicy", env if env is not None else venv(), **defaults)
+
+
+# ------------------------------------------------------------------------------------ bad inputs
+class NoWorldEnv(gym.Env):
+    observation_space = spaces.Box(-5, 5, (9 + 8 * 5,), dtype=np.float32)
+    action_space = spaces.Box(-1, 1, (4,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(49, dtype=np.float32), {}
+
+    def step(self, action):
+        return np.zeros(49, dtype=np.float32), 0.0, False, False, {}
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError, match="prediction must be one of"):
+        small_model(prediction="mpc")
+    with pytest.raises(ValueError, match="multiple of the env's dt"):
+        small_model(horizon=0.55)
+    with pytest.raises(ValueError, match="exceeds the stored prediction horizon"):
+        small_model(horizon=1.5)  # stored: 10 steps of 0.1 s
+    with pytest.raises(ValueError, match="positive multiple"):
+        small_model(horizon=0.0)
+    with pytest.raises(ValueError, match="exposing `world_spec`"):
+        IRP("MlpPolicy", DummyVecEnv([NoWorldEnv]))
+    with pytest.raises(ValueError, match="Minkowski-inflated"):
+        small_model(uncertainty=True)  # env observations are not inflated
+    with pytest.raises(ValueError, match="uncertainty=False"):
+        small_model(env=venv(spec_small(inflate=True)), uncertainty=False)
+    with pytest.raises(ValueError, match="WorldReplayBuffer"):
+        small_model(replay_buffer_class=ReplayBuffer)
+    with pytest.raises(ValueError, match="optimize_memory_usage"):
+        small_model(optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False))
+    with pytest.raises(ValueError, match="VecNormalize"):
+        small_model(env=VecNormalize(venv()))
+    with pytest.raises(TypeError):
+        small_model(stats_window_size=10)  # DDPG's signature: rejected, as in SB3
+    # world_spec present but no info["world"]: caught when learning starts, before any step
+    model = small_model(env=venv(with_world=False))
+    with pytest.raises(ValueError, match=r"info\['world'\]"):
+        model.learn(10)
+
+
+def test_obs_not_matching_world_is_caught():
+    class Shifted(FakeWorldEnv):
+        def _obs_info(self):
+            obs, info = super()._obs_info()
+            return obs + 0.5, info
+
+    model = small_model(env=DummyVecEnv([lambda: Shifted(spec_small())]))
+    with pytest.raises(ValueError, match=r"differs from f\(info\['world'\]\)"):
+        model.learn(10)
+
+
+# ------------------------------------------------------------------------------------ training
+@pytest.mark.parametrize("prediction,uncertainty", [("rp", False), ("irp", False), ("irp", True)])
+def test_learn_logs_target_diagnostics(prediction, uncertainty):
+    env = venv(spec_small(uncertainty), n=2, max_steps=20)
+    model = small_model(env, prediction=prediction, uncertainty=uncertainty)
+    model.set_logger(configure(None, []))
+    model.learn(200, log_interval=1)
+    model.train(gradient_steps=2, batch_size=16)
+    values = model.logger.name_to_value  # recorded, not yet dumped
+    for key in (
+        "train/critic_loss",
+        "train/actor_loss",
+        "train/target_mean",
+        "train/predicted_return_mean",
+        "train/predicted_collision_frac",
+    ):
+        assert key in values and np.isfinite(values[key]), key
+    assert 0.0 <= values["train/predicted_collision_frac"] <= 1.0
+    assert model._n_updates > 50
+
+
+def test_critic_error_logged_at_dump():
+    env = venv(max_steps=15)
+    model = small_model(env)
+    logged = {}
+    logger = configure(None, [])
+    original = logger.dump
+
+    def dump(step=0):
+        logged.update(logger.name_to_value)
+        original(step)
+
+    logger.dump = dump
+    model.set_logger(logger)
+    model.learn(150, log_interval=2)
+    assert "train/critic_error" in logged and "train/critic_abs_error" in logged
+    assert logged["train/critic_abs_error"] >= abs(logged["train/critic_error"]) - 1e-9
+
+
+def test_critic_error_estimator_by_hand():
+    """Terminated episodes: G is the discounted sum; truncated ones bootstrap with gamma Q(s_end, pi(s_end))."""
+    model = small_model(gamma=0.9)
+    buf = model.replay_buffer
+    rng = np.random.default_rng(0)
+    spec = model.world_spec
+    from sb3_irp.irp.fake import random_worlds
+
+    # env 0: episode A (3 steps, terminated), episode B (2 steps, truncated), then 2 steps of an open episode
+    dones = [0, 0, 1, 0, 1, 0, 0]
+    timeouts = [0, 0, 0, 0, 1, 0, 0]
+    rewards = [1.0, 2.0, -5.0, 0.5, 0.25, 9.0, 9.0]
+    obs = rng.uniform(-1, 1, (len(dones), spec.obs_dim)).astype(np.float32)
+    next_obs = rng.uniform(-1, 1, (len(dones), spec.obs_dim)).astype(np.float32)
+    acts = rng.uniform(-1, 1, (len(dones), 4)).astype(np.float32)
+    for t in range(len(dones)):
+        w = random_worlds(1, spec, rng)
+        info = [{"TimeLimit.truncated": bool(timeouts[t])}]
+        buf.add(
+            obs[t : t + 1], next_obs[t : t + 1], acts[t : t + 1], np.array([rewards[t]]), np.array([dones[t]]), info, world=w
+        )
+    stats = model.critic_error()
+    with th.no_grad():
+        q = model.critic.q1_forward(th.as_tensor(obs[:5]), th.as_tensor(acts[:5]))[:, 0].double().numpy()
+        s_end = th.as_tensor(next_obs[4:5])
+        tail = float(model.critic(s_end, model.actor(s_end))[0])
+    g_a = [1 + 0.9 * 2 + 0.81 * -5, 2 + 0.9 * -5, -5]
+    g_b = [0.5 + 0.9 * (0.25 + 0.9 * tail), 0.25 + 0.9 * tail]
+    diff = q - np.array(g_a + g_b)
+    assert stats["n"] == 5
+    np.testing.assert_allclose(stats["critic_error"], diff.mean(), rtol=1e-5)
+    np.testing.assert_allclose(stats["critic_abs_error"], np.abs(diff).mean(), rtol=1e-5)
+
+
+def test_target_networks_are_used_for_rollouts():
+    """Changing the online actor does not change the targets; changing the target actor does (IRP)."""
+    env = venv(n=1, max_steps=20)
+    model = small_model(env, prediction="irp", learning_starts=1000)
+    model.learn(64)
+    np.random.seed(0)
+    samples = model.replay_buffer.sample(32)
+    builder = model._target_builder
+    with th.no_grad():
+        y0 = builder(samples, model.actor_target, model.critic_target).target
+        for p in model.actor.parameters():
+            p.add_(1.0)
+        y1 = builder(samples, model.actor_target, model.critic_target).target
+        for p in model.actor_target.parameters():
+            p.add_(0.5)
+        y2 = builder(samples, model.actor_target, model.critic_target).target
+    assert th.equal(y0, y1) and not th.equal(y1, y2)
+
+
+# ------------------------------------------------------------------------------------ save / load
+def test_save_load_round_trip(tmp_path):
+    env = venv(spec_small(inflate=True), max_steps=20)
+    model = small_model(
+        env,
+        prediction="rp",
+        uncertainty=True,
+        horizon=0.8,
+        gamma=0.95,
+        tau=0.01,
+        learning_rate=3e-4,
+        batch_size=16,
+        buffer_size=1234,
+        train_freq=(2, "step"),
+        gradient_steps=3,
+        policy_kwargs=dict(net_arch=[24, 12]),
+        replay_buffer_kwargs=dict(handle_timeout_termination=True),
+    )
+    model.learn(60)
+    path = tmp_path / "model.zip"
+    model.save(path)
+
+    # prediction only: no env, no buffer allocated
+    loaded = IRP.load(path)
+    assert (loaded.prediction, loaded.uncertainty, loaded.horizon, loaded.horizon_steps) == ("rp", True, 0.8, 8)
+    assert (loaded.gamma, loaded.tau, loaded.batch_size, loaded.buffer_size, loaded.gradient_steps) == (
+        0.95,
+        0.01,
+        16,
+        1234,
+        3,
+    )
+    assert loaded.train_freq.frequency == 2 and loaded.learning_rate == 3e-4
+    assert loaded.policy_kwargs["net_arch"] == [24, 12] and loaded.policy_kwargs["n_critics"] == 1
+    assert loaded.replay_buffer_class is WorldReplayBuffer
+    assert loaded.world_spec.to_dict() == model.world_spec.to_dict()
+    assert "observations" not in loaded.replay_buffer.__dict__ and "world_others" not in loaded.replay_buffer.__dict__
+    obs = env.reset()
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+    small = IRP.load(path, buffer_size=1)
+    assert small.replay_buffer.buffer_size == 1
+
+    # with an env: continue training
+    again = IRP.load(path, env=venv(spec_small(inflate=True), max_steps=20))
+    again.learn(40)
+    assert again.replay_buffer.size() == 40 and again._n_updates > 0
+
+    # env whose spec contradicts the saved config (no inflated observations) is rejected
+    with pytest.raises(ValueError, match="Minkowski-inflated"):
+        IRP.load(path, env=venv(spec_small(inflate=False)))
+
+
+def test_ddpg_baseline_unchanged_on_same_env():
+    """The plain SB3 DDPG baseline runs on the same env (the comparison uses the library's algorithm)."""
+    model = DDPG("MlpPolicy", venv(max_steps=20), learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16]))
+    model.learn(50)
