@@ -19,10 +19,16 @@ Per policy step (``dt = 1 / policy_frequency``, default 0.1 s):
    slots sorted by distance, predictions over ``H`` steps -> the world of ``info["world"]`` and the
    observation ``features(world)`` (with Minkowski-inflated sizes when ``uncertainty=True``).
 
-**Planning start state.** Tracked mode re-plans from the *perceived* ``s, d, s_dot, d_dot`` (what a
-real planner would use) but takes ``s_ddot, d_ddot`` from the previous plan at ``dt``: accelerations
-are not measured, and re-planning from the bicycle's instantaneous accelerations would feed tracking
-transients back into the plan. Perfect-tracking mode re-plans from the previous plan's state at
+**Planning start state.** Tracked mode re-plans from the *perceived* position ``s, d`` (what a real
+planner would use), and by default (``replan_from="perceived_position"``) takes the velocities and
+accelerations from the previous plan at ``dt`` (a velocity that is off by more than
+``replan_velocity_tolerance`` is taken from perception instead). ``replan_from="perceived"`` also
+re-plans from the perceived ``s_dot, d_dot``; measured: with the default noise (0.1 m, 0.1 m/s) and a
+constant lane-keeping goal this lets the lateral velocity random-walk (every tracking transient and
+every noise sample becomes the next plan's initial ``d_dot``) and the car wanders by 0.5-0.7 m rms
+around the lane centre, against 0.04 m with the default. Accelerations are never measured: re-planning
+from the bicycle's instantaneous accelerations would feed tracking transients back into the plan.
+Perfect-tracking mode re-plans from the previous plan's state at
 ``dt`` (which *is* the true state): re-planning from a measured state would lose ``d_ddot``
 (``/work/shared/DESIGN.md``). The goal is anchored at the same start state, so an action means the
 same manoeuvre relative to where the plan starts.
@@ -66,7 +72,9 @@ from sb3_irp.world.layout import (
     OTH_S,
     OTHER_DIM,
     P_D_DDOT,
+    P_D_DOT,
     P_S_DDOT,
+    P_S_DOT,
     ROAD_DIM,
     ActionRanges,
     RewardWeights,
@@ -107,6 +115,12 @@ def irp_default_config() -> dict[str, Any]:
     ``max_others`` (K slots), ``prediction_steps`` (H), ``predictor`` (``"constant_velocity"``,
     ``"lane_following"`` or ``"oracle"``), ``sensor_range`` (m).
     ``perfect_tracking``: place the ego exactly on the plan (no tracker, no actuation noise).
+    ``replan_from`` (tracked mode): where each new plan starts. ``"perceived"``: perceived ``s, d,
+    s_dot, d_dot``, accelerations from the previous plan at ``dt``. ``"perceived_position"``
+    (default): perceived ``s, d``; velocities and accelerations from the previous plan at ``dt``,
+    except a velocity component that differs from the perceived one by more than
+    ``replan_velocity_tolerance`` (m/s), which is taken from perception (plan stitching with a
+    fallback, so the plan cannot run away from a car that cannot follow it).
     ``uncertainty``: observations carry Minkowski-inflated sizes (IRP+UP); ``k_sigma``: inflation in
     standard deviations.
     Noise standard deviations (all may be 0): ``localization_noise`` (``position`` m, ``heading`` rad,
@@ -152,6 +166,8 @@ def irp_default_config() -> dict[str, Any]:
         "predictor": "constant_velocity",
         "sensor_range": 100.0,
         "perfect_tracking": False,
+        "replan_from": "perceived_position",
+        "replan_velocity_tolerance": 1.0,
         "uncertainty": False,
         "k_sigma": 2.0,
         "localization_noise": {"position": 0.1, "heading": 0.01, "velocity": 0.1},
@@ -247,6 +263,8 @@ def validate_config(config: dict[str, Any]) -> None:
     _choice("predictor", c["predictor"], PREDICTORS)
     _number("sensor_range", c["sensor_range"], 0.0, lo_open=True)
     _flag("perfect_tracking", c["perfect_tracking"])
+    _choice("replan_from", c["replan_from"], ("perceived", "perceived_position"))
+    _number("replan_velocity_tolerance", c["replan_velocity_tolerance"], 0.0)
     _flag("uncertainty", c["uncertainty"])
     _number("k_sigma", c["k_sigma"], 0.0)
     for group in ("localization_noise", "actuation_noise", "detection_noise", "tracking_error", "prediction_error"):
@@ -437,7 +455,7 @@ class IRPEnv(AbstractEnv):
                 self._tracker = PlanTracker(self._dt_sim, length=ego.LENGTH)
             self._tracker.reset()
         self._plan = None
-        self._plan_acc = None  # (s_ddot, d_ddot) of the current plan at dt: acceleration of the next start
+        self._plan_next = None  # [8] evaluation of the current plan at dt: derivatives for the next start
         self._episode_return = 0.0
         self._episode_steps = 0
         self._true_ego = ego.frenet(self._y_ref, np.empty(EGO_DIM))
@@ -500,8 +518,7 @@ class IRPEnv(AbstractEnv):
             if perfect:
                 states = advance(start, p, self._sub_taus)  # [n_sub, 9]
             else:
-                e = evaluate(p, self._dt)
-                self._plan_acc = (float(e[P_S_DDOT]), float(e[P_D_DDOT]))
+                self._plan_next = np.asarray(evaluate(p, self._dt), dtype=np.float64)
         else:
             rng_c = c["control_ranges"]
             acc_cmd, steer_cmd = float(a[0]) * rng_c["acceleration"], float(a[1]) * rng_c["steering"]
@@ -578,11 +595,21 @@ class IRPEnv(AbstractEnv):
         return np.clip(a, -1.0, 1.0)
 
     def _planning_start(self) -> np.ndarray:
+        """The state the next plan starts from (see the module docstring and ``replan_from``)."""
         if self.config["perfect_tracking"]:
             return self._true_ego  # = the previous plan's state at dt
         start = self._perceived_ego.copy()
-        if self._plan_acc is not None:
-            start[EGO_S_DDOT], start[EGO_D_DDOT] = self._plan_acc
+        e = self._plan_next
+        if e is None:  # first step: perceived state with the bicycle's accelerations
+            return start
+        start[EGO_S_DDOT], start[EGO_D_DDOT] = e[P_S_DDOT], e[P_D_DDOT]
+        mode = self.config["replan_from"]
+        if mode == "perceived":
+            return start
+        tol = self.config["replan_velocity_tolerance"]
+        for field, plan_field in ((EGO_S_DOT, P_S_DOT), (EGO_D_DOT, P_D_DOT)):
+            if abs(e[plan_field] - start[field]) <= tol:
+                start[field] = e[plan_field]
         return start
 
     # ------------------------------------------------------------------ world state
@@ -653,7 +680,7 @@ class IRPEnv(AbstractEnv):
         the real simulation; the ego in the copy follows its current plan exactly (or, without a plan,
         keeps its last control input). The prediction is therefore exact for participants that do not
         react to the ego (parked cars, vehicles not interacting with it) and sees the true future:
-        use it for tests and upper bounds, not as a realistic predictor. Cost: ~20 ms per step
+        use it for tests and upper bounds, not as a realistic predictor. Cost: ~2-3 ms per step
         (H = 30 policy steps of the full simulation).
         """
         spec = self.world_spec
