@@ -1,0 +1,247 @@
+"""``python -m sb3_irp.evaluate``: run N seeded episodes of a saved model; rates, reward per step, JSON, GIF.
+
+Model: ``--model path.zip`` (algorithm and scenario read from the zip's ``zoo_meta`` or the run's ``args.yml``)
+or rl_zoo3's layout ``-f logs --algo irp_up --env irp-obstacles-v0 [--exp-id N] [--load-best]``. Episode ``i``
+is reset with seed ``--seed + i``. The env is built with the kwargs the model was trained with (the run's
+``args.yml``, else the config stored in the zip), updated by ``--env-kwargs``.
+
+Prints success, collision, off-road rates and average reward per step, writes them (and every episode) to
+``--output`` (default ``<model>_eval.json`` next to the model), and with ``--gif out.gif`` renders the first
+``--gif-episodes`` episodes (``render_mode="rgb_array"``) into a GIF.
+
+Example: ``python -m sb3_irp.evaluate -f logs --algo irp_up --env irp-obstacles-v0 -n 50 --gif irp_up.gif``
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError, register
+from sb3_irp.zoo.cli import (
+    apply_fixed_env_config,
+    check_algo,
+    check_env,
+    merge_env_kwargs,
+    one_line_errors,
+    set_torch_threads,
+    store_dict,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sb3_irp.evaluate", description=__doc__.splitlines()[0])
+    p.add_argument("--model", help="path to a saved model .zip (instead of -f/--algo/--env/--exp-id)")
+    p.add_argument("-f", "--folder", default="logs", help="rl_zoo3 log folder (default: logs)")
+    p.add_argument("--algo", help="zoo algorithm (default: from the model file)")
+    p.add_argument("--env", help="scenario id (default: from the model file)")
+    p.add_argument("--exp-id", type=int, default=0, help="run id in the log folder (0: latest)")
+    p.add_argument("--load-best", action="store_true", help="load best_model.zip of the run (from --eval-freq)")
+    p.add_argument("-n", "--episodes", type=int, default=20, help="number of episodes (default: 20)")
+    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed+i (default: 0)")
+    p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy")
+    p.add_argument("--env-kwargs", nargs="+", default=None, help="override env kwargs, rl_zoo3 style key:value")
+    p.add_argument("-o", "--output", help="JSON output path (default: <model>_eval.json next to the model)")
+    p.add_argument("--gif", help="write a GIF of the first --gif-episodes episodes to this path")
+    p.add_argument("--gif-episodes", type=int, default=1, help="episodes in the GIF (default: 1)")
+    p.add_argument("--gif-stride", type=int, default=1, help="keep every k-th frame (default: 1)")
+    p.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    p.add_argument("--num-threads", type=int, default=1, help="torch threads (default: 1)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def resolve_model(args: argparse.Namespace) -> tuple[str, str, str]:
+    """``(model_path, algo, env_id)`` after checking that they belong together."""
+    from sb3_irp.zoo.meta import check_model_file, model_identity
+
+    if args.model:
+        saved_algo, saved_env = model_identity(args.model)  # raises on a missing / non-model file
+        algo, env_id = args.algo or saved_algo, args.env or saved_env
+        if algo is None or env_id is None:
+            raise ZooError(f"{args.model} does not record its algorithm/scenario: pass --algo and --env")
+        check_model_file(args.model, algo, env_id)
+        return str(args.model), algo, str(env_id)
+    if not args.algo or not args.env:
+        raise ZooError("pass --model path.zip, or --algo and --env (with -f/--exp-id) to find the model")
+    from huggingface_sb3 import EnvironmentName
+    from rl_zoo3.utils import get_model_path
+
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            _, path, _ = get_model_path(args.exp_id, args.folder, args.algo, EnvironmentName(args.env), args.load_best)
+    except (AssertionError, ValueError) as exc:
+        raise ZooError(f"no trained model for --algo {args.algo} --env {args.env} in -f {args.folder}: {exc}") from exc
+    check_model_file(path, args.algo, args.env)
+    return path, args.algo, args.env
+
+
+def training_env_kwargs(model_path: str) -> dict[str, Any]:
+    """The kwargs ``gym.make`` got during training: the run's args.yml/config.yml, else the zip's config."""
+    from sb3_irp.enjoy import saved_env_kwargs
+    from sb3_irp.zoo.meta import read_run_args, read_run_config, read_zip_meta
+
+    if read_run_args(model_path) is not None or read_run_config(model_path) is not None:
+        return saved_env_kwargs(model_path)
+    meta = read_zip_meta(model_path) or {}
+    return {"config": meta["env_config"]} if isinstance(meta.get("env_config"), dict) else {}
+
+
+def load_model(cls: type, path: str, vec_env: Any, device: str) -> Any:
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
+    kwargs: dict[str, Any] = {}
+    if issubclass(cls, OffPolicyAlgorithm):
+        kwargs["buffer_size"] = 1  # no replay memory needed to act
+    try:
+        return cls.load(path, env=vec_env, device=device, **kwargs)
+    except ValueError as exc:  # SB3's check_for_correct_spaces
+        if "spaces do not match" in str(exc) or "space" in str(exc).lower():
+            raise ZooError(f"{path} does not fit this env: {exc}") from exc
+        raise
+
+
+def run_episode(model: Any, env: Any, seed: int, deterministic: bool, frames: list | None, stride: int) -> dict[str, Any]:
+    from sb3_irp.callbacks import episode_metrics
+
+    obs, _ = env.reset(seed=seed)
+    if frames is not None:
+        frames.append(env.render())
+    total, length, done, info = 0.0, 0, False, {}
+    while not done:
+        action, _ = model.predict(obs, deterministic=deterministic)
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += float(reward)
+        length += 1
+        done = bool(terminated or truncated)
+        if frames is not None and (length % stride == 0 or done):
+            frames.append(env.render())
+    values = episode_metrics({**info, "episode": {"r": total, "l": length}})
+    return {
+        "seed": seed,
+        "return": total,
+        "length": length,
+        "terminated": bool(terminated),
+        "is_success": bool(info.get("is_success", False)),
+        "is_collision": bool(info.get("is_collision", False)),
+        "is_offroad": bool(info.get("is_offroad", False)),
+        "avg_reward_per_step": values["avg_reward_per_step"],
+    }
+
+
+def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    def mean(key: str) -> float:
+        return float(np.mean([float(e[key]) for e in episodes])) if episodes else float("nan")
+
+    return {
+        "episodes": len(episodes),
+        "seeds": [e["seed"] for e in episodes],
+        "success_rate": mean("is_success"),
+        "collision_rate": mean("is_collision"),
+        "offroad_rate": mean("is_offroad"),
+        "avg_reward_per_step": mean("avg_reward_per_step"),
+        "mean_return": mean("return"),
+        "mean_length": mean("length"),
+    }
+
+
+def write_gif(path: str, frames: list[np.ndarray], fps: float) -> None:
+    import imageio.v3 as iio
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, np.stack(frames), duration=1000.0 / fps, loop=0)
+
+
+def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """Run the evaluation described by ``argv`` (see ``--help``) and return the summary (also written as JSON)."""
+    args = build_parser().parse_args(argv)
+    register(require_envs=False)
+    if args.num_threads > 0:
+        import torch
+
+        torch.set_num_threads(args.num_threads)
+    if args.env:
+        check_env(args.env)
+    if args.algo:
+        check_algo(args.algo)
+    model_path, algo, env_id = resolve_model(args)
+    cls = check_algo(algo)
+    check_env(env_id)
+
+    env_kwargs = merge_env_kwargs(training_env_kwargs(model_path), store_dict(args.env_kwargs or [], "--env-kwargs"))
+    if algo in ZOO_ALGOS and env_id in SCENARIOS:
+        env_kwargs = apply_fixed_env_config(cls, algo, env_kwargs, "--env-kwargs")
+    env_kwargs.pop("render_mode", None)
+    make_kwargs = dict(env_kwargs)
+    if args.gif:
+        make_kwargs["render_mode"] = "rgb_array"
+
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    try:
+        env = gym.make(env_id, **make_kwargs)
+    except TypeError as exc:
+        raise ZooError(f"--env {env_id} rejects env kwargs {sorted(make_kwargs)}: {exc}") from exc
+    model = load_model(cls, model_path, DummyVecEnv([lambda: env]), args.device)
+
+    from tqdm.auto import tqdm
+
+    episodes: list[dict[str, Any]] = []
+    frames: list[np.ndarray] | None = [] if args.gif else None
+    iterator = tqdm(range(args.episodes), desc=f"{algo} on {env_id}", unit="ep", disable=args.no_progress)
+    for i in iterator:
+        record = frames if (frames is not None and i < args.gif_episodes) else None
+        episodes.append(run_episode(model, env, args.seed + i, not args.stochastic, record, max(1, args.gif_stride)))
+        if not args.no_progress:
+            s = summarize(episodes)
+            iterator.set_postfix(success=f"{s['success_rate']:.2f}", collision=f"{s['collision_rate']:.2f}")
+    env.close()
+
+    summary = {
+        "model": str(model_path),
+        "algo": algo,
+        "env": env_id,
+        "env_kwargs": env_kwargs,
+        "deterministic": not args.stochastic,
+        **summarize(episodes),
+        "per_episode": episodes,
+    }
+    output = args.output or str(Path(model_path).with_suffix("")) + "_eval.json"
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
+    with open(output, "w") as f:
+        json.dump(summary, f, indent=2, default=str)
+    summary["output"] = output
+    if args.gif and frames:
+        fps = float((env.metadata or {}).get("render_fps") or 10) / max(1, args.gif_stride)
+        write_gif(args.gif, frames, fps)
+        summary["gif"] = args.gif
+
+    print(
+        f"{algo} on {env_id}: {summary['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
+        f"success {100 * summary['success_rate']:.1f}%, collision {100 * summary['collision_rate']:.1f}%, "
+        f"off-road {100 * summary['offroad_rate']:.1f}%, reward/step {summary['avg_reward_per_step']:.4f}"
+    )
+    print(f"results: {output}")
+    if args.gif and frames:
+        print(f"gif: {args.gif}")
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    with one_line_errors("sb3_irp.evaluate"):
+        set_torch_threads(["--num-threads"])  # evaluate() sets the requested number itself
+        evaluate(argv)
+
+
+if __name__ == "__main__":
+    main()

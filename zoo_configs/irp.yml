@@ -1,0 +1,64 @@
+# rl_zoo3 hyperparameters of `--algo irp`: IRP (sb3_irp.IRP, prediction='irp').
+# One section per scenario (gymnasium id).
+# Read by `python -m sb3_irp.train --algo irp --env <id>` (default -conf; any cwd).
+#
+# Fairness: the five files ddpg_control.yml, ddpg.yml, rp.yml, irp.yml, irp_up.yml hold the same values
+# for every shared key (tests/test_zoo_configs.py checks it). They differ only where the paper varies the
+# method: the env's action type (control for baseline 1, trajectory goal otherwise), the prediction
+# (none / RP / IRP: the algorithm class, see sb3_irp/zoo/algos.py) and uncertainty propagation (the
+# IRP class's `uncertainty` and the env's `uncertainty` config, which inflates l, w in the observation).
+# `horizon` exists only for the three reward-prediction methods (plain DDPG has no prediction).
+# The paper gives no hyperparameters besides DDPG itself; the values below are explained inline.
+
+# scenario 1: lane following with static obstacles
+irp-obstacles-v0: &defaults
+  # budget: 2e5 environment steps per scenario and seed, ~1500-2500 episodes of 7-17 s at 10 Hz;
+  # the same for all methods (the x axis of the paper's curves)
+  n_timesteps: !!float 2e5
+  policy: MlpPolicy
+  # the original DDPG paper's actor and critic, two hidden layers of 400 and 300 units
+  policy_kwargs: "dict(net_arch=[400, 300])"
+  # one Adam learning rate for actor and critic (SB3 has one): 3e-4, between DDPG's 1e-4 (actor) and
+  # 1e-3 (critic) and the common TD3/SAC default
+  learning_rate: !!float 3e-4
+  # the whole budget fits: no transition is ever overwritten, so no method is favoured by forgetting
+  buffer_size: 200000
+  batch_size: 256
+  # the paper's discount (horizon ~100 steps = 10 s, about an episode)
+  gamma: 0.99
+  # SB3's default Polyak coefficient for DDPG/TD3
+  tau: 0.005
+  # 5000 random-policy steps (~50 episodes) before the first gradient step, so that the first batches
+  # are not dominated by a handful of episodes
+  learning_starts: 5000
+  # one gradient step per env step (the DDPG paper's ratio)
+  train_freq: 1
+  gradient_steps: 1
+  # Gaussian exploration noise in the normalized [-1, 1] action space (std 0.2 = 10% of the range)
+  noise_type: normal
+  noise_std: 0.2
+  # prediction horizon of RP/IRP/IRP+UP in seconds: the env's 3 s of predicted trajectories (30 steps)
+  horizon: 3.0
+  env_kwargs:
+    config:
+      # trajectory goal (T, d, s, s_dot), planned with Werling quintics
+      action: goal
+      # no uncertainty propagation: plain l, w (the env's noise is on for every method)
+      uncertainty: false
+  # the paper's curves: rolling means over the last 100 training episodes of reward per time step,
+  # collision rate and success rate (rollout/*); --eval-freq adds the same from deterministic episodes
+  callback:
+    - sb3_irp.callbacks.EpisodeMetricsCallback:
+        window: 100
+
+# scenario 2: lane following with traffic: the same settings
+irp-traffic-v0:
+  <<: *defaults
+
+# scenario 3: lane change with traffic: the same settings
+irp-lane-change-v0:
+  <<: *defaults
+
+# scenario 4: overtaking parked cars with traffic: the same settings
+irp-overtake-v0:
+  <<: *defaults
