@@ -14,23 +14,26 @@ Vehicle model (highway-env 1.12.1, ``Vehicle.step``, forward Euler with step ``d
 
 State ``z = [x, y, psi, v]``, input ``u = [a, delta]``.
 
-**Reference (exact discrete inversion, read one step ahead).** The plan is sampled on the grid
-``tau_j = phase + j dt`` (``phase = t_since_plan mod dt``) giving points ``p_j``. The input applied now
-acts over ``[tau_j, tau_{j+1}]``, so the reference input of step ``j`` is the one that moves the model
-from ``p_j`` exactly to ``p_{j+1}``::
+**Reference (exact discrete inversion, read one step ahead).** The plan is sampled at
+``tau_k = t_since_plan + k dt``, ``k = 0..N+1`` (``N = horizon_steps``), giving points ``p_k``
+(``x = s``, ``y = y_ref + d``). The input applied now acts over ``[tau_0, tau_1]``, so the reference
+input of step ``k`` is the one that moves the model from ``p_k`` exactly to ``p_{k+1}``::
 
-    v_j    = |p_{j+1} - p_j| / dt                      (signed: negative if the plan reverses)
-    chi_j  = atan2(y_{j+1} - y_j, x_{j+1} - x_j)       course of step j
-    a_j    = (v_{j+1} - v_j) / dt
-    beta_j = chi_j - psi_j,   delta_j = arctan(2 tan beta_j)
-    psi_{j+1} = psi_j + v_j sin(beta_j) (2 / L) dt
+    v_k    = |p_{k+1} - p_k| / dt                      (signed: negative if the plan reverses)
+    chi_k  = atan2(y_{k+1} - y_k, x_{k+1} - x_k)       course of step k
+    a_k    = (v_{k+1} - v_k) / dt
+    beta_k = chi_k - psi_k,   delta_k = arctan(2 tan beta_k)
+    psi_{k+1} = psi_k + v_k sin(beta_k) (2 / L) dt,    psi_0 = measured heading
 
 The heading recursion is the bicycle's zero dynamics (a stable first-order lag of time constant
-``L / (2 v)``: the axis trails the course by the slip angle). It is integrated from the plan's start,
-``psi_0 = atan2(d_dot, s_dot) - arcsin(L chi_dot / (2 v))`` with the course rate
-``chi_dot = (s_dot d_ddot - d_dot s_ddot) / (s_dot^2 + d_dot^2)`` at ``tau_0``, and cached per plan. (A
-local formula ``psi = chi - beta_ss(curvature)`` is not consistent: it neglects ``d beta / dt``; its
-feedforward alone drifted 0.4 m on a 3 s lane change and the feedback had to fight it.)
+``L / (2 v)``: the axis trails the course by the slip angle). Its start ``psi_0`` is the reference
+heading the previous call predicted for now, so the heading reference is integrated along the plan
+(and across re-plans that start where the previous reference is); on the first call, after
+:meth:`PlanTracker.reset` or after a jump it is the measured heading. A plan does not carry the slip
+angle at its start: the steady-state guess ``psi = chi - arcsin(L chi_dot / 2v)`` neglects
+``d beta / dt`` and, reset at every 10 Hz re-plan, left 9 cm of cross-track error on a 3 s lane change;
+restarting from the measured heading at every call removes the heading error state and cut the
+recovery from a 1 m offset at 25 m/s to a crawl (0.36 m left after 3 s).
 The feedforward of "now" is the acceleration between the plan speeds of the next two steps, i.e. the
 plan's acceleration at ``~t + dt``, not at ``t``: a tracker that re-plans from the measured state and
 reads the plan at ``tau = 0`` replays the input the state was measured with (the speed freezes, see
@@ -84,6 +87,64 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def chord_kinematics(e: np.ndarray, y_ref: float, dt: float) -> tuple[np.ndarray, ...]:
+    """Positions ``x, y [M+1]`` and per-step speed and course ``v, chi [M]`` of plan samples ``e [M+1, 8]``.
+
+    ``e`` is :func:`sb3_irp.world.evaluate` at times ``dt`` apart; step ``j`` is the chord from sample
+    ``j`` to ``j+1``, i.e. what the Euler bicycle must drive over that step.
+    """
+    x = e[:, P_S]
+    y = float(y_ref) + e[:, P_D]
+    dx, dy = np.diff(x), np.diff(y)
+    sign = np.where(dx < 0.0, -1.0, 1.0)  # a reversing plan drives backwards, it does not turn around
+    v = sign * np.hypot(dx, dy) / dt
+    chi = np.arctan2(sign * dy, sign * dx)
+    still = np.abs(v) < 1e-6  # a standing step keeps the plan's velocity direction, else straight ahead
+    if np.any(still):
+        chi = np.where(still, np.arctan2(e[:-1, P_D_DOT], np.abs(e[:-1, P_S_DOT]) + 1e-12), chi)
+    return x, y, v, chi
+
+
+def zero_dynamics_heading(
+    psi0: float, chi: np.ndarray, v: np.ndarray, dt: float, length: float, max_beta: float
+) -> np.ndarray:
+    """Heading ``[M+1]`` of the Euler bicycle that drives the courses ``chi [M]`` at speeds ``v [M]``.
+
+    ``psi_{j+1} = psi_j + v_j sin(beta_j) (2/L) dt`` with ``beta_j = chi_j - psi_j`` clipped to the
+    slip angle of full steering ``max_beta`` (rad).
+    """
+    psi = np.empty(len(chi) + 1)
+    psi[0] = p = float(psi0)
+    gain, two_pi = 2.0 * dt / length, 2.0 * math.pi
+    for j, (c, s) in enumerate(zip(chi.tolist(), v.tolist())):
+        b = min(max((c - p + math.pi) % two_pi - math.pi, -max_beta), max_beta)
+        p += s * math.sin(b) * gain
+        psi[j + 1] = p
+    return psi
+
+
+def plan_heading(plan: Plan, taus: np.ndarray, length: float = 5.0, max_steering: float = math.pi / 4) -> np.ndarray:
+    """The kinematically consistent axis heading ``[M]`` of the plan on a uniform grid ``taus [M]`` (s).
+
+    The zero dynamics integrated from the plan's start, where the slip angle is taken as the steady
+    state of the plan's course rate (exact when the plan starts straight, e.g. a lane change from lane
+    keeping). Used to measure heading errors; the tracker itself starts from the measured heading.
+    """
+    taus = np.asarray(taus, dtype=np.float64)
+    dt = float(taus[1] - taus[0])
+    e = np.asarray(evaluate(plan, np.append(taus, taus[-1] + dt)), dtype=np.float64)
+    _, _, v, chi = chord_kinematics(e, 0.0, dt)
+    s_dot, d_dot = e[0, P_S_DOT], e[0, P_D_DOT]
+    speed2 = s_dot * s_dot + d_dot * d_dot
+    max_beta = math.atan(0.5 * math.tan(max_steering))
+    psi0 = float(chi[0])
+    if speed2 > 1e-4 and abs(v[0]) > 0.1:
+        sgn = 1.0 if v[0] > 0 else -1.0
+        chi_dot = (s_dot * e[0, P_D_DDOT] - d_dot * e[0, P_S_DDOT]) / speed2
+        psi0 = math.atan2(sgn * d_dot, sgn * s_dot) - math.asin(float(np.clip(chi_dot * length / (2 * v[0]), -1, 1)))
+    return zero_dynamics_heading(psi0, chi, v, dt, length, max_beta)[:-1]
+
+
 class PlanTracker:
     """Tracks a Frenet quintic plan with a linear time-varying MPC (finite-horizon LQR).
 
@@ -129,82 +190,57 @@ class PlanTracker:
         self.max_steering = float(max_steering)
         self.max_acceleration = float(max_acceleration)
         self.max_beta = math.atan(0.5 * math.tan(self.max_steering))
-        self._sin_max_beta = math.sin(self.max_beta)
         self._taus = self.dt * np.arange(self.horizon_steps + 2, dtype=np.float64)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the diagnostics of the last call (the controller itself carries no state)."""
+        """Forget the reference heading carried between calls (call at the start of an episode)."""
         self.last_reference: tuple[np.ndarray, np.ndarray] | None = None
         self.last_error: np.ndarray | None = None
-        self._cache: tuple | None = None
+        self._next: np.ndarray | None = None  # reference (x, y, heading) predicted for the next call
 
     # ------------------------------------------------------------------------------------------
-    def _profile(self, plan: Plan, t_since_plan: float, y_ref: float, samples: int) -> tuple[int, np.ndarray]:
-        """``(j0, profile)``: reference ``[M, 4]`` (x, y, heading, speed) on the grid ``phase + j dt``.
-
-        ``phase = t_since_plan mod dt`` and ``j0`` is the grid index of ``t_since_plan``. The heading
-        comes from the zero dynamics ``psi_{j+1} = psi_j + v_j sin(chi_j - psi_j) (2/L) dt`` integrated
-        from the plan's start. The profile is cached per (plan, y_ref, phase): each plan is inverted once.
-        """
-        dt = self.dt
-        t = float(t_since_plan)
-        j0 = int(math.floor(t / dt + 1e-6))
-        phase = max(t - j0 * dt, 0.0)
-        key = (np.asarray(plan.lon).tobytes(), np.asarray(plan.lat).tobytes(), np.asarray(plan.T).tobytes(), float(y_ref))
-        cached = self._cache
-        if cached is not None and cached[0] == key and abs(cached[1] - phase) < 1e-6 and len(cached[2]) >= j0 + samples:
-            return j0, cached[2]
-        n_grid = max(j0 + samples, int(math.ceil(float(np.max(plan.T)) / dt)) + samples, 2 * j0)
-        profile = self._invert(plan, phase + dt * np.arange(n_grid + 1), y_ref)
-        self._cache = (key, phase, profile)
-        return j0, profile
-
-    def _invert(self, plan: Plan, taus: np.ndarray, y_ref: float) -> np.ndarray:
-        """Exact discrete inverse of the plan sampled at ``taus`` ``[M+1]``: states ``[M, 4]``."""
-        dt, half_l = self.dt, 0.5 * self.length
-        e = np.asarray(evaluate(plan, taus), dtype=np.float64)
-        x = e[:, P_S]
-        y = float(y_ref) + e[:, P_D]
-        dx, dy = np.diff(x), np.diff(y)
-        sign = np.where(dx < 0.0, -1.0, 1.0)  # a reversing plan drives backwards, it does not turn around
-        v = sign * np.hypot(dx, dy) / dt
-        chi = np.arctan2(sign * dy, sign * dx)
-        still = np.abs(v) < 1e-6  # standing step: the plan's velocity direction, else straight ahead
-        if np.any(still):
-            chi = np.where(still, np.arctan2(e[:-1, P_D_DOT], np.abs(e[:-1, P_S_DOT]) + 1e-12), chi)
-        # initial heading: the plan's tangent at the first sample, less the steady-state slip angle
-        s_dot, d_dot = e[0, P_S_DOT], e[0, P_D_DOT]
-        speed2 = s_dot * s_dot + d_dot * d_dot
-        p = float(chi[0])
-        if speed2 > 1e-4 and abs(v[0]) > 0.1:
-            p = math.atan2(sign[0] * d_dot, sign[0] * s_dot)
-            chi_dot = (s_dot * e[0, P_D_DDOT] - d_dot * e[0, P_S_DDOT]) / speed2
-            p -= math.asin(min(max(chi_dot * half_l / v[0], -self._sin_max_beta), self._sin_max_beta))
-        m = len(v)
-        psi = np.empty(m)
-        psi[0] = p
-        gain, two_pi, max_b = dt / half_l, 2.0 * math.pi, self.max_beta
-        chi_l, v_l = chi.tolist(), v.tolist()
-        for j in range(m - 1):
-            b = min(max((chi_l[j] - p + math.pi) % two_pi - math.pi, -max_b), max_b)
-            p += v_l[j] * math.sin(b) * gain
-            psi[j + 1] = p
-        return np.stack([x[:m], y[:m], psi, v], axis=-1)
-
-    def reference(self, plan: Plan, t_since_plan: float, y_ref: float) -> tuple[np.ndarray, np.ndarray]:
+    def reference(self, plan: Plan, t_since_plan: float, y_ref: float, heading: float) -> tuple[np.ndarray, np.ndarray]:
         """Reference states ``[N+1, 4]`` (x, y, heading, speed) and inputs ``[N, 2]`` (a, steering).
 
-        Sampled at ``t_since_plan + k dt``, ``k = 0..N+1``; see the module docstring for the inversion.
+        Sampled at ``t_since_plan + k dt``; the heading recursion starts at ``heading`` (rad).
+        See the module docstring for the inversion.
         """
+        return self._reference(self._sample(plan, t_since_plan), y_ref, heading)
+
+    def _sample(self, plan: Plan, t_since_plan: float) -> np.ndarray:
+        return np.asarray(evaluate(plan, self._taus + float(t_since_plan)), dtype=np.float64)
+
+    def _reference(self, e: np.ndarray, y_ref: float, heading: float) -> tuple[np.ndarray, np.ndarray]:
         n, dt = self.horizon_steps, self.dt
-        j0, profile = self._profile(plan, t_since_plan, y_ref, n + 2)
-        z = profile[j0 : j0 + n + 2]  # one extra sample for the course and acceleration of step N
-        chi = np.arctan2(np.diff(z[:, Y]), np.diff(z[:, X]))
-        chi = np.where(z[:-1, V] < 0.0, chi + np.pi, chi)
-        beta = np.clip(wrap_angle(chi[:n] - z[:n, PSI]), -self.max_beta, self.max_beta)
-        u_ref = np.stack([np.diff(z[: n + 1, V]) / dt, np.arctan(2.0 * np.tan(beta))], axis=-1)
-        return z[: n + 1].copy(), u_ref
+        x, y, v, chi = chord_kinematics(e, y_ref, dt)
+        psi = zero_dynamics_heading(float(heading), chi[:n], v[:n], dt, self.length, self.max_beta)
+        beta = np.clip(wrap_angle(chi[:n] - psi[:n]), -self.max_beta, self.max_beta)
+        z_ref = np.stack([x[: n + 1], y[: n + 1], psi, v[: n + 1]], axis=-1)
+        u_ref = np.stack([np.diff(v) / dt, np.arctan(2.0 * np.tan(beta))], axis=-1)
+        return z_ref, u_ref
+
+    def reference_for(self, state: np.ndarray, plan: Plan, t_since_plan: float, y_ref: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`reference` now, with the heading carried from the previous call; advances that memory."""
+        z = np.asarray(state, dtype=np.float64).reshape(4)
+        e = self._sample(plan, t_since_plan)
+        z_ref, u_ref = self._reference(e, y_ref, self._reference_heading(e, y_ref, z))
+        self._next = z_ref[1, :3].copy()
+        return z_ref, u_ref
+
+    def _reference_heading(self, e: np.ndarray, y_ref: float, z: np.ndarray) -> float:
+        """Reference heading now: the previous call's prediction if the reference is continuous, else ``z``'s.
+
+        Continuous means the plan's point now is within ``0.5 |v| dt`` (at most 0.5 m) of the reference
+        point the previous call predicted for now: the same plan one step later, or a re-plan from the
+        previous plan's (or the measured) state. Otherwise (first call, after :meth:`reset`, a repeated
+        call at the same time, a jump) the measured heading starts the recursion.
+        """
+        if self._next is None:
+            return float(z[PSI])
+        gap = math.hypot(e[0, P_S] - self._next[X], float(y_ref) + e[0, P_D] - self._next[Y])
+        tol = min(0.5, max(0.5 * abs(float(e[0, P_S_DOT])) * self.dt, 1e-3))
+        return float(self._next[PSI]) if gap <= tol else float(z[PSI])
 
     def linearise(self, psi: np.ndarray, v: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``A [..., 4, 4]`` and ``B [..., 4, 2]`` of the Euler bicycle about ``(psi, v, delta)``."""
@@ -254,14 +290,15 @@ class PlanTracker:
         rot[:2, :2] = ((c, -s), (s, c))
         return rot @ p0 @ rot.T
 
-    def gain(self, z_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
-        """First feedback gain ``K_0`` ``[2, 4]`` of the LTV LQR about the reference (one Riccati pass)."""
+    def costs(self, z_ref: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stage state weights ``Q [N, 4, 4]``, input weights ``R [N, 2, 2]`` and terminal cost ``P_N [4, 4]``.
+
+        Position errors are weighted along (``q_lon``) and across (``q_lat``) the reference course
+        ``psi + beta`` of each step.
+        """
         n = self.horizon_steps
         psi, v = z_ref[:, PSI], z_ref[:, V]
-        a_mat, b_mat = self.linearise(psi[:n], v[:n], u_ref[:, 1])
-        # stage costs: position error weighted along (tangent) and across (normal) the reference course
-        beta = np.arctan(0.5 * np.tan(u_ref[:, 1]))
-        chi = psi[:n] + beta
+        chi = psi[:n] + np.arctan(0.5 * np.tan(u_ref[:, 1]))
         c, s = np.cos(chi), np.sin(chi)
         q_lon, q_lat = self.q[0], self.q[1]
         q_mat = np.zeros((n, 4, 4))
@@ -270,8 +307,13 @@ class PlanTracker:
         q_mat[:, X, Y] = q_mat[:, Y, X] = (q_lon - q_lat) * c * s
         q_mat[:, PSI, PSI] = self.q[2]
         q_mat[:, V, V] = self.q[3]
-        p = self.terminal_cost(v[n], float(chi[-1]))
-        r_mat = self.input_weight(v[:n])
+        return q_mat, self.input_weight(v[:n]), self.terminal_cost(v[n], float(chi[-1]))
+
+    def gain(self, z_ref: np.ndarray, u_ref: np.ndarray) -> np.ndarray:
+        """First feedback gain ``K_0`` ``[2, 4]`` of the LTV LQR about the reference (one Riccati pass)."""
+        n = self.horizon_steps
+        a_mat, b_mat = self.linearise(z_ref[:n, PSI], z_ref[:n, V], u_ref[:, 1])
+        q_mat, r_mat, p = self.costs(z_ref, u_ref)
         k_gain = np.zeros((2, 4))
         for k in range(n - 1, -1, -1):
             a, b = a_mat[k], b_mat[k]
@@ -291,7 +333,7 @@ class PlanTracker:
         :param y_ref: highway-env ``y`` (m) of the plan's reference line (the target lane centre).
         """
         z = np.asarray(state, dtype=np.float64).reshape(4)
-        z_ref, u_ref = self.reference(plan, t_since_plan, y_ref)
+        z_ref, u_ref = self.reference_for(z, plan, t_since_plan, y_ref)
         k_gain = self.gain(z_ref, u_ref)
         dz = z - z_ref[0]
         dz[PSI] = wrap_angle(dz[PSI])
