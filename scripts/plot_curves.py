@@ -1,0 +1,149 @@
+#!/usr/bin/env python
+"""The paper's Fig. (results) from TensorBoard logs: one row per scenario, columns reward / collision / success.
+
+One line per method (mean over seeds) with a band across seeds (``--band std``: mean +- std, ``minmax``: min to
+max, ``none``), x = environment steps. Each seed's curve is optionally smoothed (TensorBoard's debiased
+exponential moving average, ``--smooth`` weight in [0, 1)), then interpolated onto a common grid of steps;
+at each grid step the statistics use the seeds whose curve covers it.
+
+    python scripts/plot_curves.py logs -o results/curves.png               # rollout/* (training episodes)
+    python scripts/plot_curves.py logs -o results/curves_eval.png --family eval
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS
+from sb3_irp.zoo.tblogs import (
+    FAMILIES,
+    METRIC_LABELS,
+    METRICS,
+    algo_label,
+    group,
+    load_runs,
+    ordered,
+    scenario_label,
+    tag,
+)
+
+COLORS = {"ddpg_control": "tab:gray", "ddpg": "tab:brown", "rp": "tab:blue", "irp": "tab:orange", "irp_up": "tab:red"}
+
+
+def ema(values: np.ndarray, weight: float) -> np.ndarray:
+    """TensorBoard's smoothing: debiased exponential moving average."""
+    if weight <= 0 or values.size == 0:
+        return values
+    out = np.empty_like(values)
+    last, num = 0.0, 0
+    for i, v in enumerate(values):
+        last = last * weight + (1 - weight) * v
+        num += 1
+        out[i] = last / (1 - weight**num)
+    return out
+
+
+def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 200):
+    """Grid, mean, std, min, max over seeds (NaN where no seed covers the step)."""
+    curves = [(s, v) for s, v in curves if s.size > 0]
+    if not curves:
+        return None
+    lo = min(float(s[0]) for s, _ in curves)
+    hi = max(float(s[-1]) for s, _ in curves)
+    grid = np.linspace(lo, hi, points) if hi > lo else np.array([lo])
+    stack = np.full((len(curves), grid.size), np.nan)
+    for i, (s, v) in enumerate(curves):
+        inside = (grid >= s[0]) & (grid <= s[-1])
+        stack[i, inside] = np.interp(grid[inside], s, v)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
+        return grid, np.nanmean(stack, 0), np.nanstd(stack, 0), np.nanmin(stack, 0), np.nanmax(stack, 0)
+
+
+def plot(runs, family: str, smooth: float, band: str, output: str, dpi: int) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = group(runs)
+    envs = ordered({env for env, _ in groups}, SCENARIOS)
+    fig, axes = plt.subplots(len(envs), len(METRICS), figsize=(4.2 * len(METRICS), 2.8 * len(envs)), squeeze=False)
+    handles = {}
+    for row, env in enumerate(envs):
+        for col, metric in enumerate(METRICS):
+            ax = axes[row][col]
+            for algo in ordered({a for e, a in groups if e == env}, ZOO_ALGOS):
+                members = groups[(env, algo)]
+                curves = []
+                for run in members:
+                    steps, values = run.series(tag(family, metric))
+                    curves.append((steps.astype(np.float64), ema(values, smooth)))
+                agg = aggregate(curves)
+                if agg is None:
+                    continue
+                grid, mean, std, vmin, vmax = agg
+                n = sum(1 for s, _ in curves if s.size)
+                color = COLORS.get(algo)
+                (line,) = ax.plot(grid, mean, color=color, lw=1.4, label=f"{algo_label(algo)}, n={n}")
+                if n > 1 and band != "none":
+                    low, high = (mean - std, mean + std) if band == "std" else (vmin, vmax)
+                    ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.2, lw=0)
+                handles[algo] = line
+            if metric != "avg_reward_per_step":
+                ax.set_ylim(-0.03, 1.03)
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(METRIC_LABELS[metric])
+            if col == 0:
+                ax.set_ylabel(scenario_label(env), fontsize=9)
+            if row == len(envs) - 1:
+                ax.set_xlabel("environment steps")
+    order = ordered(set(handles), ZOO_ALGOS)
+    band_text = {"std": "mean ± std over seeds", "minmax": "mean, min-max over seeds", "none": "mean over seeds"}[band]
+    fig.legend(
+        [handles[a] for a in order],
+        [algo_label(a) for a in order],
+        loc="lower center",
+        ncol=len(order),
+        frameon=False,
+        bbox_to_anchor=(0.5, 0.0),
+    )
+    fig.suptitle(f"{family}/* during training ({band_text}" + (f", EMA {smooth}" if smooth > 0 else "") + ")", fontsize=11)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(output, dpi=dpi)
+    plt.close(fig)
+    return output
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("logdirs", nargs="+", help="folders searched recursively for TensorBoard runs (e.g. logs)")
+    p.add_argument("-o", "--output", default="results/curves.png", help="PNG path (default: results/curves.png)")
+    p.add_argument("--family", choices=FAMILIES, default="rollout", help="rollout (training episodes) or eval")
+    p.add_argument("--smooth", type=float, default=0.0, help="EMA weight in [0, 1) per seed (default: 0, none)")
+    p.add_argument("--band", choices=("std", "minmax", "none"), default="std", help="band across seeds")
+    p.add_argument("--algos", nargs="+", default=None, help="only these algorithms")
+    p.add_argument("--envs", nargs="+", default=None, help="only these scenarios")
+    p.add_argument("--dpi", type=int, default=120)
+    args = p.parse_args(argv)
+    if not 0.0 <= args.smooth < 1.0:
+        p.error("--smooth must be in [0, 1)")
+    runs = load_runs(args.logdirs, tags=[tag(args.family, m) for m in METRICS], algos=args.algos, envs=args.envs)
+    runs = [r for r in runs if any(r.series(tag(args.family, m))[1].size for m in METRICS)]
+    if not runs:
+        print(f"plot_curves.py: error: no {args.family}/* curves under {', '.join(args.logdirs)}", file=sys.stderr)
+        return 2
+    out = plot(runs, args.family, args.smooth, args.band, args.output, args.dpi)
+    print(f"wrote {out} ({len(runs)} runs)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
