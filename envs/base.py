@@ -678,9 +678,9 @@ class IRPEnv(AbstractEnv):
 
         The copy carries the traffic generator's state, so random lane changes happen as they will in
         the real simulation; the ego in the copy follows its current plan exactly (or, without a plan,
-        keeps its last control input). The prediction is therefore exact for participants that do not
-        react to the ego (parked cars, vehicles not interacting with it) and sees the true future:
-        use it for tests and upper bounds, not as a realistic predictor. Cost: ~2-3 ms per step
+        keeps its last control input). The prediction is therefore exact when the ego keeps to its
+        current plan (tested), and otherwise exact for every participant that does not react to the
+        ego. It sees the true future: use it for tests and upper bounds, not as a realistic predictor. Cost: ~2-3 ms per step
         (H = 30 policy steps of the full simulation).
         """
         spec = self.world_spec

@@ -226,7 +226,9 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
     the change is *MOBIL-safe* (neither the new follower nor the vehicle itself would have to brake harder
     than ``LANE_CHANGE_MAX_BRAKING_IMPOSED``), whatever the incentive; otherwise it runs plain MOBIL.
     This makes predictions that assume lane keeping wrong now and then, which the uncertainty model
-    accounts for (``prediction_error``). Lane changes are smoother than highway-env's default
+    accounts for (``prediction_error``). Measured (``scripts/bench_env.py``, ``irp-traffic-v0``, ego keeping
+    its lane): ~1.5 completed lane changes per vehicle-minute at ``p = 0`` (plain MOBIL), ~5 at 0.1, ~7 at
+    0.2 (default), ~10 at 0.3. Lane changes are smoother than highway-env's default
     (``TAU_LATERAL`` 1.0 s instead of 0.6 s; ``KP_LATERAL`` is derived from it at class definition in
     highway-env, so it is re-derived here).
     """

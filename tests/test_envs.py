@@ -210,16 +210,33 @@ def test_predicted_reward_from_world_t_equals_env_reward():
     assert collisions >= 1  # random actions hit the obstacles now and then: the collision branch is covered
 
 
-def test_oracle_predicts_parked_cars_and_lane_keeping_traffic_exactly():
-    env = make("irp-traffic-v0", perfect_tracking=True, predictor="oracle", lane_change_probability=0.3, **ZERO_NOISE)
-    worlds, _, _, _ = _rollout_worlds(env, 25, seed=3, actions=[np.zeros(4)] * 25)
-    # slots are sorted by distance at each step: compare sets of rows one step apart
-    for t in range(len(worlds) - 1):
-        pred = worlds[t]["others"][worlds[t]["mask"] > 0, 1]
-        now = worlds[t + 1]["others"][worlds[t + 1]["mask"] > 0, 0]
-        if pred.shape != now.shape:
-            continue
-        np.testing.assert_allclose(np.sort(pred[:, L.OTH_S]), np.sort(now[:, L.OTH_S]), atol=0.05)
+def test_oracle_sees_the_true_future():
+    """With the ego on one plan (re-planned toward the same absolute goal), the oracle's H-step prediction
+    is the future the simulation then produces, random lane changes included; constant velocity is not."""
+    from envs import predictors
+    from sb3_irp.world import action_from_goal
+
+    env = make("irp-traffic-v0", perfect_tracking=True, predictor="oracle", lane_change_probability=0.5, **ZERO_NOISE)
+    spec = env.world_spec
+    checked = 0
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        a0 = np.array([1.0, 0.1, 0.0, 0.3])  # T = 5 s
+        goal = goal_from_action(a0, info["world"]["ego"].astype(np.float64), spec)
+        env.step(a0)
+        future = env._oracle_future()  # [N, H+1, 7] from t = dt
+        cv = predictors.constant_velocity(env._true_others(), spec.prediction_steps, spec.dt)
+        actual = [env._true_others()]
+        for k in range(spec.prediction_steps):
+            g = goal.copy()
+            g[L.G_T] -= (k + 1) * spec.dt
+            env.step(action_from_goal(g, env._true_ego, spec))
+            actual.append(env._true_others())
+        actual = np.stack(actual, axis=1)
+        np.testing.assert_allclose(future, actual, atol=1e-6)
+        assert np.max(np.abs(cv - actual)[..., : L.OTH_D + 1]) > 0.5  # the test can tell a wrong predictor
+        checked += future.shape[0]
+    assert checked >= 3
 
 
 @pytest.mark.parametrize("uncertainty", [False, True])
