@@ -120,8 +120,10 @@ def test_traffic_lane_change_rate_grows_with_probability():
 # --------------------------------------------------------------------------------------- determinism
 @pytest.mark.parametrize("env_id", ["irp-overtake-v0", "irp-lane-change-v0"])
 def test_seeded_determinism(env_id):
-    def rollout(seed):
-        env = make(env_id)
+    shared = make(env_id)
+
+    def rollout(seed, env=None):
+        env = env or make(env_id)
         obs, _ = env.reset(seed=seed)
         actions = np.random.default_rng(0).uniform(-1, 1, (40, 4))
         out, rewards = [obs], []
@@ -139,6 +141,11 @@ def test_seeded_determinism(env_id):
     np.testing.assert_array_equal(o1, o2)
     np.testing.assert_array_equal(r1, r2)
     assert o1.shape != o3.shape or not np.array_equal(o1, o3)
+    # the same env object, after other episodes: reset(seed) still fully determines the episode
+    rollout(3, shared)
+    o4, r4 = rollout(7, shared)
+    np.testing.assert_array_equal(o1, o4)
+    np.testing.assert_array_equal(r1, r4)
 
 
 # --------------------------------------------------------------------------------------- API conformance
