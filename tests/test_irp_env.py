@@ -1,0 +1,148 @@
+"""IRP on the real scenarios (envs/): predicted rewards equal paid rewards under perfect tracking, learning."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+import torch as th
+
+envs = pytest.importorskip("envs")
+gym = pytest.importorskip("gymnasium")
+
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+
+from sb3_irp import IRP  # noqa: E402
+from sb3_irp.irp.buffer import WorldReplayBufferSamples  # noqa: E402
+from sb3_irp.irp.irp import world_features  # noqa: E402
+from sb3_irp.irp.targets import TargetBuilder  # noqa: E402
+from sb3_irp.world import action_from_goal, goal_from_action  # noqa: E402
+from sb3_irp.world.layout import G_T  # noqa: E402
+
+th.set_num_threads(1)
+ZERO = {"position": 0.0, "heading": 0.0, "velocity": 0.0}
+EXACT = {
+    "perfect_tracking": True,
+    "localization_noise": ZERO,
+    "detection_noise": ZERO,
+    "actuation_noise": {"acceleration": 0.0, "steering": 0.0},
+}
+
+
+def exact_env(**config):
+    return gym.make("irp-obstacles-v0", config={**EXACT, **config})
+
+
+CRASH = {
+    "obstacle_s_range": [16.5, 17.5],
+    "obstacle_lateral_deviation": 0.0,
+    "spawn_lateral_deviation": 0.2,
+    "spawn_speed": [1.0, 1.5],
+}
+
+
+@pytest.mark.parametrize("seed,crash", [(0, False), (1, False), (2, False), (0, True), (1, True)])
+def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
+    """Perfect tracking, no noise, static obstacles (exact constant-velocity predictions): the RP target
+    of (s_0, a_0) is the discounted sum of the rewards the env pays while executing a_0's plan open loop
+    (re-planned each step toward the same absolute goal with T reduced by dt: by Bellman's principle the
+    re-planned quintic is the rest of the original), plus gamma^H' Q'(s_H', pi'(s_H'))."""
+    config = CRASH if crash else {}
+    env = exact_env(**config)
+    spec = env.unwrapped.world_spec
+    h, gamma = 30, 0.97
+    _, info = env.reset(seed=seed)
+    world0 = info["world"]
+    rng = np.random.default_rng(seed)
+    a0 = np.array([1.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5), rng.uniform(-0.2, 0.4)], dtype=np.float32)
+    if crash:  # full speed along the lane centre into the parked car ahead
+        a0 = np.array([1.0, 0.0, 0.0, 1.0], dtype=np.float32)
+    goal = goal_from_action(a0.astype(np.float64), world0["ego"].astype(np.float64), spec)  # T = 5 s
+    paid, obs, ended, k = [], None, False, 0
+    action = a0
+    for k in range(h):
+        obs, r, terminated, truncated, info = env.step(action)
+        paid.append(r)
+        if terminated:
+            ended = True
+            break
+        assert not truncated
+        g = goal.copy()
+        g[G_T] -= (k + 1) * spec.dt
+        action = action_from_goal(g, info["world"]["ego"].astype(np.float64), spec).astype(np.float32)
+        assert np.all(np.abs(action) <= 1.0 + 1e-6)
+
+    assert ended == crash
+    model = IRP(
+        "MlpPolicy",
+        make_vec_env(exact_env, 1, env_kwargs=config),
+        prediction="rp",
+        gamma=gamma,
+        buffer_size=1,
+        compile_targets=False,
+    )
+    t = {key: th.as_tensor(world0[key])[None] for key in ("ego", "others", "mask", "road")}
+    obs0 = th.as_tensor(world_features(world0, spec), dtype=th.float32)[None]
+    samples = WorldReplayBufferSamples(
+        obs0,
+        th.as_tensor(a0)[None],
+        obs0,
+        th.zeros(1, 1),
+        th.tensor([[paid[0]]]),
+        None,
+        t["ego"],
+        t["others"],
+        t["mask"],
+        t["road"],
+    )
+    builder = TargetBuilder(spec, gamma, "rp", False, h)
+    with th.no_grad():
+        out = builder(samples, model.actor_target, model.critic_target)
+    discounted = sum(gamma**i * r for i, r in enumerate(paid))
+    # float32 world model on both sides: agreement to ~1e-6
+    np.testing.assert_allclose(float(out.predicted_return[0]) + paid[0], discounted, atol=2e-5)
+    assert bool(out.ended_collision[0]) == ended and not bool(out.ended_offroad[0])
+    if not ended:
+        # the bootstrap state is the state the env reached after H' steps
+        with th.no_grad():
+            o = th.as_tensor(obs)[None]
+            q = float(model.critic_target(o, model.actor_target(o))[0])
+        np.testing.assert_allclose(float(out.bootstrap[0]), gamma**h * q, atol=1e-5)
+        np.testing.assert_allclose(float(out.target[0, 0]), discounted + gamma**h * q, atol=3e-5)
+    else:
+        assert float(out.bootstrap[0]) == 0.0 and paid[-1] < -4.0  # the collision penalty was paid and predicted
+
+
+def test_irp_learns_on_real_env_and_buffer_is_aligned():
+    """A few hundred steps of IRP+UP on scenario 1 with 2 envs: the stored worlds rebuild the observations."""
+    env = make_vec_env("irp-obstacles-v0", n_envs=2, env_kwargs=dict(config={"uncertainty": True, "duration": 5.0}))
+    model = IRP(
+        "MlpPolicy",
+        env,
+        prediction="irp",
+        uncertainty=True,
+        learning_starts=100,
+        batch_size=32,
+        buffer_size=2000,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        compile_targets=False,
+        seed=0,
+    )
+    model.learn(400)
+    buf = model.replay_buffer
+    n = buf.size()
+    assert buf.dones[:n].sum() >= 2  # episodes ended (5 s time limit or crash)
+    world = {"ego": buf.world_ego[:n], "others": buf.world_others[:n], "mask": buf.world_mask[:n], "road": buf.world_road[:n]}
+    np.testing.assert_allclose(world_features(world, model.world_spec), buf.observations[:n], atol=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not os.environ.get("SB3_IRP_SLOW"), reason="learning check: set SB3_IRP_SLOW=1 (minutes)")
+def test_irp_beats_untrained_policy_on_scenario_1():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "check_learning.py"
+    subprocess.run([sys.executable, str(script)], check=True)
