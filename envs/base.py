@@ -48,6 +48,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -443,7 +444,7 @@ class IRPEnv(AbstractEnv):
         ego = EgoVehicle(road, [s0, y], heading, speed)
         road.vehicles.append(ego)
         self.vehicle = ego
-        placed = [_Footprint(s0, y, heading, ego.LENGTH, ego.WIDTH, speed, road.lane_id_at(y))]
+        placed = [_Footprint(s0, y, heading, ego.LENGTH, ego.WIDTH, speed)]
         self._spawn_obstacles(road, ego_lane, placed)
         self._spawn_traffic(road, placed)
         self._others = road.vehicles[1:]
@@ -467,29 +468,31 @@ class IRPEnv(AbstractEnv):
         lo, hi = c["obstacle_s_range"]
         dev, hdev = c["obstacle_lateral_deviation"], c["obstacle_heading_deviation"]
         s0 = c["ego_start_s"]
-        for _ in range(n):
+        for i in range(n):
             for _attempt in range(200):
                 x = s0 + rng.uniform(lo, hi)
                 y = road.lane_centres[lane] + rng.uniform(-dev, dev)
                 h = rng.uniform(-hdev, hdev)
-                f = _Footprint(x, y, h, ParkedVehicle.LENGTH, ParkedVehicle.WIDTH, 0.0, lane)
+                f = _Footprint(x, y, h, ParkedVehicle.LENGTH, ParkedVehicle.WIDTH, 0.0)
                 if all(f.clear_of(p) for p in placed):
                     placed.append(f)
                     road.vehicles.append(ParkedVehicle(road, [x, y], h))
                     break
+            else:
+                warnings.warn(f"could not place obstacle {i + 1} of {n} without overlap: scene too crowded", stacklevel=3)
 
     def _spawn_traffic(self, road: StraightRoad, placed: list[_Footprint]) -> None:
         c, rng = self.config, self.np_random
         n = _draw_count(rng, c["traffic_count"])
         lo, hi = c["traffic_s_range"]
         s0 = c["ego_start_s"]
-        for _ in range(n):
+        for i in range(n):
             for _attempt in range(200):
                 lane = int(rng.integers(road.lanes_count))
                 x = s0 + rng.uniform(lo, hi)
                 speed = rng.uniform(*c["traffic_speed"])
                 y = float(road.lane_centres[lane])
-                f = _Footprint(x, y, 0.0, RandomLaneChangeVehicle.LENGTH, RandomLaneChangeVehicle.WIDTH, speed, lane)
+                f = _Footprint(x, y, 0.0, RandomLaneChangeVehicle.LENGTH, RandomLaneChangeVehicle.WIDTH, speed)
                 if all(f.clear_of(p) for p in placed):
                     placed.append(f)
                     v = RandomLaneChangeVehicle(
@@ -497,6 +500,10 @@ class IRPEnv(AbstractEnv):
                     )
                     road.vehicles.append(v)
                     break
+            else:
+                warnings.warn(
+                    f"could not place traffic participant {i + 1} of {n} without overlap: scene too crowded", stacklevel=3
+                )
 
     # ------------------------------------------------------------------ step
     def step(self, action):
@@ -757,7 +764,7 @@ def _draw_count(rng: np.random.Generator, maximum: int) -> int:
 
 @dataclasses.dataclass
 class _Footprint:
-    """A spawned box for rejection sampling (x, y highway-env; heading rad; size m; speed m/s; lane)."""
+    """A spawned box for rejection sampling (x, y highway-env; heading rad; size m; speed m/s)."""
 
     x: float
     y: float
@@ -765,7 +772,6 @@ class _Footprint:
     length: float
     width: float
     speed: float
-    lane: int
 
     #: clearance between axis-aligned bounding boxes (m): along the road, across
     MARGIN_X = 2.0
@@ -778,18 +784,25 @@ class _Footprint:
         c, s = abs(math.cos(self.heading)), abs(math.sin(self.heading))
         return 0.5 * (self.length * c + self.width * s), 0.5 * (self.length * s + self.width * c)
 
-    def clear_of(self, other: _Footprint) -> bool:
-        """No overlap of the bounding boxes (with margins), and a safe gap when in the same lane.
+    def lanes(self) -> tuple[int, int]:
+        """First and last lane (index, lane ``i`` centred at ``y = 4 i``) the bounding box reaches into."""
+        _, ey = self.half_extents()
+        return math.floor((self.y - ey) / LANE_WIDTH + 0.5), math.floor((self.y + ey) / LANE_WIDTH + 0.5)
 
-        Bounding boxes of the rotated rectangles contain them, so clear boxes never overlap. In the same
-        lane the follower must be able to brake comfortably for the leader (static obstacles and the slow
-        ego included): ``gap >= GAP_MIN + GAP_TIME * max(0, v_follower - v_leader)``.
+    def clear_of(self, other: _Footprint) -> bool:
+        """No overlap of the bounding boxes (with margins), and a safe gap when sharing a lane.
+
+        Bounding boxes of the rotated rectangles contain them, so clear boxes never overlap. When both
+        reach into a common lane (a car straddling two lanes occupies both), the follower must be able to
+        brake comfortably for the leader (static obstacles and the slow ego included):
+        ``gap >= GAP_MIN + GAP_TIME * max(0, v_follower - v_leader)``.
         """
         ax, ay = self.half_extents()
         bx, by = other.half_extents()
         if abs(self.x - other.x) < ax + bx + self.MARGIN_X and abs(self.y - other.y) < ay + by + self.MARGIN_Y:
             return False
-        if self.lane == other.lane:
+        (a_lo, a_hi), (b_lo, b_hi) = self.lanes(), other.lanes()
+        if a_lo <= b_hi and b_lo <= a_hi:
             lead, follow = (self, other) if self.x >= other.x else (other, self)
             gap = lead.x - follow.x - 0.5 * (lead.length + follow.length)
             if gap < self.GAP_MIN + self.GAP_TIME * max(0.0, follow.speed - lead.speed):

@@ -41,7 +41,10 @@ def test_spawn_ranges_and_counts(env_id):
     cfg = env.config
     n_obs, n_traffic = set(), set()
     for seed in range(150):
-        env.reset(seed=seed)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            env.reset(seed=seed)
+        assert not [w for w in caught if "could not place" in str(w.message)]  # every drawn car was placed
         ego = env.vehicle
         assert isinstance(ego, EgoVehicle)
         lane = env.ego_lane
@@ -86,7 +89,9 @@ def test_spawn_ranges_and_counts(env_id):
 def test_no_overlaps_at_spawn(env_id):
     env = make(env_id, obstacles_count=2, traffic_count=8)  # crowded on purpose
     for seed in range(100):
-        env.reset(seed=seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # some of the 8 may not fit
+            env.reset(seed=seed)
         polys = [Polygon(v.polygon()[:4]) for v in env.road.vehicles]
         for i in range(len(polys)):
             for j in range(i + 1, len(polys)):
