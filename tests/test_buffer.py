@@ -34,6 +34,7 @@ def collect(inflate: bool, n_steps: int = 120, vec_env_cls=DummyVecEnv) -> IRP:
         learning_starts=10_000,  # collection only
         policy_kwargs=dict(net_arch=[16]),
         seed=0,
+        compile_targets=False,
     )
     model.learn(n_steps)
     return model
@@ -100,7 +101,7 @@ def test_save_load_replay_buffer(tmp_path):
     model.save_replay_buffer(path)
     spec = model.world_spec
     env = DummyVecEnv([lambda: FakeWorldEnv(spec)] * 2)
-    other = IRP("MlpPolicy", env, horizon=0.5, buffer_size=1000, policy_kwargs=dict(net_arch=[16]))
+    other = IRP("MlpPolicy", env, horizon=0.5, buffer_size=1000, policy_kwargs=dict(net_arch=[16]), compile_targets=False)
     other.load_replay_buffer(path)
     a, b = model.replay_buffer, other.replay_buffer
     assert isinstance(b, WorldReplayBuffer) and b.size() == a.size() and b.pos == a.pos

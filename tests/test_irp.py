@@ -30,7 +30,13 @@ def venv(spec: WorldSpec | None = None, n: int = 1, **kwargs) -> DummyVecEnv:
 
 def small_model(env=None, **kwargs) -> IRP:
     defaults = dict(
-        horizon=0.5, buffer_size=2000, learning_starts=30, batch_size=32, policy_kwargs=dict(net_arch=[32]), seed=0
+        horizon=0.5,
+        buffer_size=2000,
+        learning_starts=30,
+        batch_size=32,
+        policy_kwargs=dict(net_arch=[32]),
+        seed=0,
+        compile_targets=False,  # eager: no compile time per test (the compiled path has its own tests)
     )
     defaults.update(kwargs)
     return IRP("MlpPolicy", env if env is not None else venv(), **defaults)
@@ -107,6 +113,14 @@ def test_learn_logs_target_diagnostics(prediction, uncertainty):
         assert key in values and np.isfinite(values[key]), key
     assert 0.0 <= values["train/predicted_collision_frac"] <= 1.0
     assert model._n_updates > 50
+
+
+def test_learn_with_compiled_targets():
+    """IRP's default path: the target pieces are torch.compiled (and equal eager, see test_irp_targets)."""
+    model = small_model(venv(spec_small(True), max_steps=20), uncertainty=True, compile_targets=True, learning_starts=20)
+    model.learn(40)
+    assert model._n_updates == 20
+    assert not any(getattr(f, "failed", False) for f in model._target_builder._compiled.values())
 
 
 def test_critic_error_logged_at_dump():

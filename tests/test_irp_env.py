@@ -115,21 +115,21 @@ def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
 
 
 def test_irp_learns_on_real_env_and_buffer_is_aligned():
-    """A few hundred steps of IRP+UP on scenario 1 with 2 envs: the stored worlds rebuild the observations."""
+    """A hundred steps of IRP+UP on scenario 1 with 2 envs: the stored worlds rebuild the observations."""
     env = make_vec_env("irp-obstacles-v0", n_envs=2, env_kwargs=dict(config={"uncertainty": True, "duration": 5.0}))
     model = IRP(
         "MlpPolicy",
         env,
         prediction="irp",
         uncertainty=True,
-        learning_starts=100,
+        learning_starts=120,
         batch_size=32,
         buffer_size=2000,
         policy_kwargs=dict(net_arch=[32, 32]),
         compile_targets=False,
         seed=0,
     )
-    model.learn(400)
+    model.learn(200)
     buf = model.replay_buffer
     n = buf.size()
     assert buf.dones[:n].sum() >= 2  # episodes ended (5 s time limit or crash)

@@ -278,3 +278,23 @@ def test_near_miss_is_safe_for_rp_and_a_collision_under_up():
     assert bool(outs["rp_up"].ended_collision[0])
     assert float(outs["rp_up"].predicted_return[0]) < float(outs["rp"].predicted_return[0]) - 3.0
     assert float(outs["rp_up"].bootstrap[0]) == 0.0
+
+
+@pytest.mark.parametrize("prediction", ["rp", "irp"])
+def test_compiled_targets_equal_eager(prediction):
+    """``compile=True`` (IRP's default) computes the same targets as the eager code (UP on: every piece runs)."""
+    spec = WorldSpec(inflate_observation=True)
+    actor, critic = make_nets(spec, double=False, scale=0.2)
+    samples = make_samples(spec, 64, seed=5, dtype=th.float32)
+    outs = []
+    for compile_ in (False, True):
+        builder = TargetBuilder(spec, GAMMA, prediction, True, 12, compile=compile_)
+        with th.no_grad():
+            outs.append(builder(samples, actor, critic))
+            if compile_:
+                assert not any(getattr(f, "failed", False) for f in builder._compiled.values()), "compile fell back"
+    for a, b in zip(outs[0], outs[1], strict=True):
+        if a.dtype == th.bool:
+            assert th.equal(a, b)
+        else:
+            np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-5, atol=1e-5)

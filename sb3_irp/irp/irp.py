@@ -57,6 +57,8 @@ class IRP(DDPG):
         (``world_spec.inflate_observation``), and conversely
     :param horizon: prediction horizon ``T`` in seconds; a multiple of the env's ``dt``, at most the
         env's stored prediction horizon
+    :param compile_targets: ``torch.compile`` the world-model arithmetic of the targets (about 4x less
+        time in it; the first update compiles for ~10-20 s; falls back to eager if compiling fails)
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -86,6 +88,7 @@ class IRP(DDPG):
         prediction: str = "irp",
         uncertainty: bool = False,
         horizon: float = 3.0,
+        compile_targets: bool = True,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -118,6 +121,7 @@ class IRP(DDPG):
         self.prediction = prediction
         self.uncertainty = uncertainty
         self.horizon = horizon
+        self.compile_targets = compile_targets
         #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
         self.world_spec_dict: dict | None = None
         self.horizon_steps: int | None = None
@@ -202,7 +206,13 @@ class IRP(DDPG):
     def _build_targets(self) -> None:
         assert self._world_spec is not None and self.horizon_steps is not None
         self._target_builder = TargetBuilder(
-            self._world_spec, self.gamma, self.prediction, bool(self.uncertainty), self.horizon_steps, device=self.device
+            self._world_spec,
+            self.gamma,
+            self.prediction,
+            bool(self.uncertainty),
+            self.horizon_steps,
+            device=self.device,
+            compile=bool(self.compile_targets),
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:

@@ -28,6 +28,7 @@ networks see observations in their own dtype (float32 in training).
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -73,6 +74,32 @@ def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
     return steps
 
 
+class _CompiledOrEager:
+    """``torch.compile(fn)``, falling back to ``fn`` (once, with a warning) if compiling fails."""
+
+    def __init__(self, name: str, fn):
+        self.name, self.fn = name, fn
+        self.compiled = th.compile(fn, dynamic=False)
+        self.failed = False
+        self.traced = False
+
+    def __call__(self, *args):
+        if not self.failed:
+            try:
+                if not self.traced:
+                    with warnings.catch_warnings():
+                        # array_api_compat's namespace lookup is lru_cached; dynamo traces through it (harmless)
+                        warnings.filterwarnings("ignore", message=".*functools.lru_cache.*")
+                        out = self.compiled(*args)
+                    self.traced = True
+                    return out
+                return self.compiled(*args)
+            except Exception as e:  # noqa: BLE001 - any backend failure: run eagerly
+                self.failed = True
+                warnings.warn(f"torch.compile of the IRP target {self.name!r} failed, running eagerly: {e}", stacklevel=2)
+        return self.fn(*args)
+
+
 class TargetBuilder:
     """Computes :class:`TargetOutput` for a batch; holds the per-step constants (covariances, gammas).
 
@@ -82,6 +109,10 @@ class TargetBuilder:
     :param uncertainty: inflate boxes with the propagated covariances (requires inflated observations)
     :param horizon_steps: ``H'`` (``1 <= H' <= spec.prediction_steps``)
     :param dtype: dtype of the world arithmetic
+    :param compile: ``torch.compile`` the three pieces (prologue; one re-planning step, actor forward
+        included; epilogue with the bootstrap value): each fuses ~100-300 small tensor ops into a few
+        C++ loops around the networks' matmuls. Falls back to eager, with a warning, if compilation
+        fails (e.g. no C++ compiler).
     """
 
     def __init__(
@@ -93,6 +124,7 @@ class TargetBuilder:
         horizon_steps: int,
         device: th.device | str = "cpu",
         dtype: th.dtype = th.float32,
+        compile: bool = False,
     ):
         if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
@@ -114,6 +146,13 @@ class TargetBuilder:
         # gamma^k for the predicted rewards k = 1 .. H'-1, and gamma^{H'} for the bootstrap
         self.discounts = th.as_tensor(self.gamma ** np.arange(1, h), dtype=dtype, device=self.device)
         self.bootstrap_discount = self.gamma**h
+        # one contiguous [2, 2] per step: the compiled step sees the same input layout for every k
+        self._ego_cov_steps = [c.clone() for c in self.ego_cov]
+        self.compile = bool(compile)
+        self._eager = {"prologue": self._prologue, "step": self._irp_step, "epilogue": self._epilogue}
+        self._compiled = dict(self._eager)
+        if self.compile:
+            self._compiled = {name: _CompiledOrEager(name, fn) for name, fn in self._eager.items()}
 
     # ------------------------------------------------------------------ pieces
     def _inflate_ego(self, ego: th.Tensor, cov: th.Tensor) -> th.Tensor:
@@ -133,54 +172,44 @@ class TargetBuilder:
         q = th.cat(critic(obs, actor(obs)), dim=1)
         return q.min(dim=1).values
 
-    # ------------------------------------------------------------------ main
-    def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
-        spec, h, dt, dtype = self.spec, self.horizon_steps, self.spec.dt, self.dtype
-        net_dtype = next(actor_target.parameters()).dtype  # float32 in training
-        ego0 = samples.ego.to(dtype)
-        mask = samples.mask.to(dtype)
-        road = samples.road.to(dtype)
-        action0 = samples.actions.to(dtype)
-        if samples.others.shape[2] < h + 1:
-            raise ValueError(f"samples hold {samples.others.shape[2] - 1} predicted steps, fewer than horizon_steps={h}")
-        # others along the horizon, [B, H'+1, K, 7]
-        others = samples.others[:, :, : h + 1].to(dtype).transpose(1, 2)
+    # ------------------------------------------------------------------ pure tensor pieces (compiled)
+    def _prologue(self, ego0, action0, others, mask, road):
+        """Others along the horizon (inflated under UP) and the first predicted ego state(s).
+
+        RP: all seen egos ``[B, H'+1, 9]`` and the bootstrap observation. IRP: ``ego_1``, its seen
+        (inflated) version and ``o_1``.
+        """
+        spec, h, dt = self.spec, self.horizon_steps, self.spec.dt
+        others = others[:, :, : h + 1].transpose(1, 2)  # [B, H'+1, K, 7]
         if self.uncertainty:
             others = self._inflate_others(others, self.others_cov[:, None])
-
         plan0 = plan(ego0, goal_from_action(action0, ego0, spec))
         if self.prediction == "rp":
-            taus = dt * th.arange(1, h + 1, dtype=dtype, device=ego0.device)
+            taus = dt * th.arange(1, h + 1, dtype=ego0.dtype, device=ego0.device)
             p = Plan(lon=plan0.lon[:, None], lat=plan0.lat[:, None], T=plan0.T[:, None])
             egos = th.cat([ego0[:, None], advance(ego0[:, None], p, taus)], dim=1)  # [B, H'+1, 9]
             if self.uncertainty:
                 egos = self._inflate_ego(egos, self.ego_cov)
-            obs_h = features(egos[:, h], others[:, h], mask, road, spec).to(net_dtype)
-        else:
-            ego = advance(ego0, plan0, dt)
-            egos_list = [ego0, ego]
-            for k in range(1, h + 1):
-                ego_seen = self._inflate_ego(ego, self.ego_cov[k]) if self.uncertainty else ego
-                if self.uncertainty:
-                    egos_list[k] = ego_seen
-                obs = features(ego_seen, others[:, k], mask, road, spec).to(net_dtype)
-                if k == h:
-                    obs_h = obs
-                    break
-                action = actor_target(obs).to(dtype)
-                ego = advance(ego, plan(ego, goal_from_action(action, ego, spec)), dt)
-                egos_list.append(ego)
-            egos = th.stack(egos_list, dim=1)  # [B, H'+1, 9]
+            return others, egos, features(egos[:, h], others[:, h], mask, road, spec)
+        ego1 = advance(ego0, plan0, dt)
+        seen0 = self._inflate_ego(ego0, self.ego_cov[0]) if self.uncertainty else ego0
+        seen1 = self._inflate_ego(ego1, self.ego_cov[1]) if self.uncertainty else ego1
+        return others, ego1, seen0, seen1, features(seen1, others[:, 1], mask, road, spec)
 
-        q_h = self._q(actor_target, critic_target, obs_h)
-        return self._assemble(samples, egos, others, mask, road, q_h.to(dtype), net_dtype)
+    def _irp_step(self, actor, ego, obs, others_next, mask, road, cov_next):
+        """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: ``ego_{k+1}``, its seen version and ``o_{k+1}``."""
+        spec = self.spec
+        net_dtype = next(actor.parameters()).dtype
+        action = actor(obs.to(net_dtype)).to(ego.dtype)
+        ego_next = advance(ego, plan(ego, goal_from_action(action, ego, spec)), spec.dt)
+        seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
+        return ego_next, seen, features(seen, others_next, mask, road, spec)
 
-    def _assemble(self, samples, egos, others, mask, road, q_h, out_dtype) -> TargetOutput:
-        """Predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, real terminals."""
-        h, dtype = self.horizon_steps, self.dtype
-        r0 = samples.rewards.to(dtype)[:, 0]
-        done = samples.dones[:, 0] > 0.5
-        batch = r0.shape[0]
+    def _epilogue(self, actor, critic, obs_h, egos, others, mask, road, r0, done):
+        """Bootstrap value, predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, terminals."""
+        h = self.horizon_steps
+        net_dtype = next(actor.parameters()).dtype
+        q_h = self._q(actor, critic, obs_h.to(net_dtype)).to(r0.dtype)
         if h > 1:
             rew, collided, offroad = reward(
                 egos[:, 1:h], egos[:, 2 : h + 1], others[:, 2 : h + 1], mask[:, None], road[:, None], self.spec
@@ -188,28 +217,53 @@ class TargetBuilder:
             term = collided | offroad
             # alive_k: no termination strictly before step k (k = 1 .. H'-1)
             not_before = th.cat([th.ones_like(term[:, :1]), ~term[:, :-1]], dim=1)
-            alive = th.cumprod(not_before.to(dtype), dim=1) > 0.5
+            alive = th.cumprod(not_before.to(rew.dtype), dim=1) > 0.5
             predicted = th.where(alive, self.discounts * rew, th.zeros_like(rew)).sum(dim=1)
             first = term & alive
             ended_collision = (first & collided).any(dim=1)
             ended_offroad = (first & offroad & ~collided).any(dim=1)
             boot_alive = ~term.any(dim=1)
         else:
-            predicted = th.zeros(batch, dtype=dtype, device=r0.device)
-            ended_collision = th.zeros(batch, dtype=th.bool, device=r0.device)
-            ended_offroad = th.zeros_like(ended_collision)
-            boot_alive = th.ones_like(ended_collision)
+            predicted = th.zeros_like(r0)
+            ended_collision = th.zeros_like(done)
+            ended_offroad = th.zeros_like(done)
+            boot_alive = ~ended_collision
         zero = th.zeros_like(r0)
-        bootstrap = th.where(boot_alive & ~done, self.bootstrap_discount * q_h, zero)
-        predicted = th.where(done, zero, predicted)
-        target = r0 + predicted + bootstrap
         valid = ~done
+        bootstrap = th.where(boot_alive & valid, self.bootstrap_discount * q_h, zero)
+        predicted = th.where(done, zero, predicted)
+        return r0 + predicted + bootstrap, predicted, bootstrap, ended_collision & valid, ended_offroad & valid, valid
+
+    # ------------------------------------------------------------------ main
+    def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
+        h, dtype = self.horizon_steps, self.dtype
+        if samples.others.shape[2] < h + 1:
+            raise ValueError(f"samples hold {samples.others.shape[2] - 1} predicted steps, fewer than horizon_steps={h}")
+        net_dtype = next(actor_target.parameters()).dtype  # float32 in training
+        ego0, action0, others, mask, road = (
+            x.to(dtype) for x in (samples.ego, samples.actions, samples.others, samples.mask, samples.road)
+        )
+        fn = self._compiled
+        if self.prediction == "rp":
+            others, egos, obs_h = fn["prologue"](ego0, action0, others, mask, road)
+        else:
+            others, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
+            seen_list = [seen0, seen]
+            for k in range(1, h):
+                ego, seen, obs = fn["step"](actor_target, ego, obs, others[:, k + 1], mask, road, self._ego_cov_steps[k + 1])
+                seen_list.append(seen)
+            egos, obs_h = th.stack(seen_list, dim=1), obs  # [B, H'+1, 9]
+        r0 = samples.rewards[:, 0].to(dtype)
+        done = samples.dones[:, 0] > 0.5
+        target, predicted, bootstrap, ended_collision, ended_offroad, valid = fn["epilogue"](
+            actor_target, critic_target, obs_h, egos, others, mask, road, r0, done
+        )
         return TargetOutput(
-            target=target.to(out_dtype)[:, None],
+            target=target.to(net_dtype)[:, None],
             predicted_return=predicted,
             bootstrap=bootstrap,
-            ended_collision=ended_collision & valid,
-            ended_offroad=ended_offroad & valid,
+            ended_collision=ended_collision,
+            ended_offroad=ended_offroad,
             valid=valid,
         )
 
@@ -225,7 +279,7 @@ def compute_targets(
     horizon_steps: int | None = None,
     dtype: th.dtype = th.float32,
 ) -> TargetOutput:
-    """Functional form of :class:`TargetBuilder` (builds the constants on every call)."""
+    """Functional form of :class:`TargetBuilder` (eager; builds the constants on every call)."""
     builder = TargetBuilder(
         spec,
         gamma,

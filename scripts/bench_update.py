@@ -1,0 +1,179 @@
+"""Milliseconds per gradient step: SB3 DDPG vs IRP(rp), IRP(irp), IRP(irp, UP), same nets and batch.
+
+    python scripts/bench_update.py                       # [400, 300], batch 256, 30-step horizon
+    python scripts/bench_update.py --net-arch 256 256 --steps 100 --rounds 5
+    python scripts/bench_update.py --profile             # where the time of one IRP target goes
+
+The buffer holds random but plausible worlds (``sb3_irp.irp.fake.random_worlds``, K=5, H=30): the
+cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
+the median per algorithm is reported. torch runs on one thread (on 2 cores the default is 2-8x slower).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch as th
+from stable_baselines3 import DDPG
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_irp import IRP
+from sb3_irp.irp.fake import FakeWorldEnv, random_worlds
+from sb3_irp.irp.irp import world_features
+from sb3_irp.world.layout import WorldSpec
+
+
+def fill(buf, worlds, obs, actions, rewards, dones, with_world: bool) -> None:
+    n = len(obs)
+    buf.observations[:n, 0] = obs
+    buf.next_observations[:n, 0] = np.roll(obs, -1, axis=0)
+    buf.actions[:n, 0] = actions
+    buf.rewards[:n, 0] = rewards
+    buf.dones[:n, 0] = dones
+    if with_world:
+        buf.world_ego[:n, 0] = worlds["ego"]
+        buf.world_others[:n, 0] = worlds["others"]
+        buf.world_mask[:n, 0] = worlds["mask"]
+        buf.world_road[:n, 0] = worlds["road"]
+    buf.pos = n
+
+
+def build(args):
+    rng = np.random.default_rng(0)
+    n = args.buffer
+    variants = {"ddpg": None, "rp": ("rp", False), "irp": ("irp", False), "irp_up": ("irp", True)}
+    models = {}
+    for name, cfg in variants.items():
+        if args.only and name not in args.only and name != "ddpg":
+            continue
+        up = bool(cfg and cfg[1])
+        spec = WorldSpec(inflate_observation=up)
+        worlds = random_worlds(n, spec, rng)
+        obs = world_features(worlds, spec).astype(np.float32)
+        actions = rng.uniform(-1, 1, (n, 4)).astype(np.float32)
+        rewards = rng.normal(0.3, 0.5, n).astype(np.float32)
+        dones = (rng.uniform(size=n) < 0.01).astype(np.float32)
+        env = DummyVecEnv([lambda spec=spec: FakeWorldEnv(spec)])
+        kwargs = dict(buffer_size=n, batch_size=args.batch, policy_kwargs=dict(net_arch=list(args.net_arch)), seed=0)
+        if cfg is None:
+            model = DDPG("MlpPolicy", env, **kwargs)
+        else:
+            model = IRP(
+                "MlpPolicy",
+                env,
+                prediction=cfg[0],
+                uncertainty=up,
+                horizon=args.horizon * spec.dt,
+                compile_targets=not args.eager,
+                **kwargs,
+            )
+        fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
+        model.set_logger(configure(None, []))
+        models[name] = model
+    return models
+
+
+def time_train(model, steps: int, batch: int) -> float:
+    t0 = time.perf_counter()
+    model.train(gradient_steps=steps, batch_size=batch)
+    return (time.perf_counter() - t0) / steps * 1e3
+
+
+def profile(model, batch: int, reps: int = 20) -> None:
+    """Split one target computation into the actor/critic forwards and the world-model calls."""
+    import sb3_irp.irp.targets as targets_mod
+
+    builder = model._target_builder
+    samples = model.replay_buffer.sample(batch)
+    names = ["advance", "features", "goal_from_action", "plan", "reward", "inflate_size"]
+    totals = {k: 0.0 for k in [*names, "actor", "critic"]}
+    originals = {k: getattr(targets_mod, k) for k in names}
+
+    def wrap(name, fn):
+        def timed(*a, **kw):
+            t = time.perf_counter()
+            out = fn(*a, **kw)
+            totals[name] += time.perf_counter() - t
+            return out
+
+        return timed
+
+    for k, fn in originals.items():
+        setattr(targets_mod, k, wrap(k, fn))
+    actor, critic = wrap("actor", model.actor_target), wrap("critic", model.critic_target)
+
+    class Net:  # keep .parameters() for the dtype lookup
+        def __init__(self, module, fn):
+            self.module, self.fn = module, fn
+
+        def __call__(self, *a):
+            return self.fn(*a)
+
+        def parameters(self):
+            return self.module.parameters()
+
+    try:
+        with th.no_grad():
+            builder(samples, Net(model.actor_target, actor), Net(model.critic_target, critic))  # warm-up
+            for k in totals:
+                totals[k] = 0.0
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                builder(samples, Net(model.actor_target, actor), Net(model.critic_target, critic))
+            total = (time.perf_counter() - t0) / reps * 1e3
+    finally:
+        for k, fn in originals.items():
+            setattr(targets_mod, k, fn)
+    print(f"  target computation: {total:.2f} ms")
+    for k, v in sorted(totals.items(), key=lambda kv: -kv[1]):
+        print(f"    {k:18s} {v / reps * 1e3:7.2f} ms")
+    rest = total - sum(totals.values()) / reps * 1e3
+    print(f"    {'(glue)':18s} {rest:7.2f} ms")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--net-arch", type=int, nargs="+", default=[400, 300])
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--horizon", type=int, default=30, help="prediction horizon in steps of dt")
+    parser.add_argument("--steps", type=int, default=50, help="gradient steps per measurement")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--buffer", type=int, default=5000)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--only", nargs="*", default=None, help="subset of rp irp irp_up (DDPG always runs)")
+    parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--eager", action="store_true", help="do not torch.compile the world-model parts of the targets")
+    args = parser.parse_args()
+    th.set_num_threads(args.threads)
+
+    models = build(args)
+    bpt = next(m for m in models.values() if isinstance(m, IRP)).replay_buffer.bytes_per_transition()
+    print(
+        f"torch {th.__version__}, {th.get_num_threads()} thread(s), net_arch {args.net_arch}, batch {args.batch}, "
+        f"horizon {args.horizon} steps"
+    )
+    print(f"bytes per transition (per env): {bpt}")
+    for model in models.values():  # warm-up
+        time_train(model, 3, args.batch)
+    results = {name: [] for name in models}
+    for _ in range(args.rounds):
+        for name, model in models.items():
+            results[name].append(time_train(model, args.steps, args.batch))
+    base = statistics.median(results["ddpg"])
+    print(f"{'algorithm':10s} {'ms/step':>9s} {'x DDPG':>8s}   (rounds: ms/step)")
+    for name, times in results.items():
+        med = statistics.median(times)
+        print(f"{name:10s} {med:9.2f} {med / base:8.2f}   {', '.join(f'{t:.2f}' for t in times)}")
+    if args.profile:
+        for name, model in models.items():
+            if isinstance(model, IRP):
+                print(f"profile {name}:")
+                profile(model, args.batch)
+
+
+if __name__ == "__main__":
+    main()
