@@ -75,6 +75,15 @@ def test_stored_world_is_world_of_obs_across_episodes(inflate):
     assert buf.timeouts[:n][dones > 0].all()
 
 
+def test_alignment_through_a_vec_env_wrapper():
+    """VecMonitor has its own (empty) reset_infos: IRP must read the wrapped env's."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    model = collect(False, n_steps=60, vec_env_cls=lambda fns: VecMonitor(DummyVecEnv(fns)))
+    assert assert_aligned(model.replay_buffer, model.world_spec) == 30
+    assert model.replay_buffer.dones[:30].sum() >= 3
+
+
 def test_alignment_with_subproc_vec_env():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 

@@ -18,6 +18,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.td3.policies import TD3Policy
 from torch.nn import functional as F
 
@@ -248,6 +249,14 @@ class IRP(DDPG):
             worlds.append(world)
         return {k: np.stack([np.asarray(w[k], dtype=np.float32) for w in worlds]) for k in WORLD_KEYS}
 
+    def _reset_infos(self) -> list[dict[str, Any]]:
+        """``reset_infos`` of the innermost VecEnv: a ``VecEnvWrapper`` (e.g. ``VecMonitor``) has its own,
+        never-filled ``reset_infos`` list that shadows the wrapped env's."""
+        venv = self.env
+        while isinstance(venv, VecEnvWrapper):
+            venv = venv.venv
+        return venv.reset_infos  # type: ignore[union-attr]
+
     def _check_world_matches_obs(self, obs: np.ndarray, world: dict[str, np.ndarray]) -> None:
         expected = world_features(world, self.world_spec)
         err = float(np.max(np.abs(expected - np.asarray(obs, dtype=np.float64)))) if expected.size else 0.0
@@ -273,7 +282,7 @@ class IRP(DDPG):
             self._last_obs = self.env.reset()  # type: ignore[assignment]
             will_reset = True
         if will_reset:
-            self._last_world = self._world_from_infos(self.env.reset_infos, "reset")
+            self._last_world = self._world_from_infos(self._reset_infos(), "reset")
             self._check_world_matches_obs(self._last_obs, self._last_world)  # type: ignore[arg-type]
         return out
 
@@ -291,7 +300,7 @@ class IRP(DDPG):
         replay_buffer.pending_world = self._last_world  # type: ignore[attr-defined]
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # world of the new _last_obs: s_{t+1}, or the first state of the next episode after an auto-reset
-        reset_infos = self.env.reset_infos
+        reset_infos = self._reset_infos()
         next_infos = [reset_infos[i] if done else infos[i] for i, done in enumerate(dones)]
         self._last_world = self._world_from_infos(next_infos, "step/reset")
 
