@@ -17,7 +17,10 @@ Per policy step (``dt = 1 / policy_frequency``, default 0.1 s):
    ``collided`` / ``offroad`` flags terminate the episode).
 3. Perception: localization noise on the ego, detection noise on the others, a sensor range, ``K``
    slots sorted by distance, predictions over ``H`` steps -> the world of ``info["world"]`` and the
-   observation ``features(world)`` (with Minkowski-inflated sizes when ``uncertainty=True``).
+   observation ``features(world)``. ``info["world"]`` always holds the *true sizes*; with
+   ``uncertainty=True`` the observation is ``features(*inflate_world(ego, others[:, 0], Sigma_e0,
+   Sigma_o0, k_sigma), mask, road)`` with the step-0 covariances of ``world_spec.covariances()``, so
+   a learner that propagates uncertainty inflates from the stored world once, never twice.
 
 **Planning start state.** Tracked mode re-plans from the *perceived* position ``s, d`` (what a real
 planner would use), and by default (``replan_from="perceived_position"``) takes the velocities and
@@ -33,7 +36,8 @@ Perfect-tracking mode re-plans from the previous plan's state at
 (``/work/shared/DESIGN.md``). The goal is anchored at the same start state, so an action means the
 same manoeuvre relative to where the plan starts.
 
-**Collisions** are those of the world model (oriented boxes at policy steps). The ego is not
+**Collisions** are those of the world model (oriented boxes at policy steps, as the learner sees
+them; an overlap that begins and ends between two policy steps is not detected). The ego is not
 collidable in highway-env's physics (no push-backs); the other participants still collide with
 each other the highway-env way.
 
