@@ -102,17 +102,15 @@ def main(argv: Sequence[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     with one_line_errors("sb3_irp.enjoy"):
         register(require_envs=False)
-        if wants_help(argv):
-            zoo_argv = argv
-        else:
+        zoo_argv, env_id = argv, None
+        if not wants_help(argv):
             zoo_argv, _, env_id = prepare_argv(argv, "sb3_irp.enjoy")
-            from sb3_irp.zoo.algos import set_load_context
-
-            set_load_context(expected_env=env_id, buffer_size=1)
         set_torch_threads(argv)
         import rl_zoo3.enjoy
 
-        with patched_argv(zoo_argv):
+        from sb3_irp.zoo.algos import load_context
+
+        with patched_argv(zoo_argv), load_context(expected_env=env_id, buffer_size=1):
             rl_zoo3.enjoy.enjoy()
 
 

@@ -221,7 +221,9 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
         json.dump(summary, f, indent=2, default=str)
     summary["output"] = output
     if args.gif and frames:
-        fps = float((env.metadata or {}).get("render_fps") or 10) / max(1, args.gif_stride)
+        # one frame per policy step: play at the policy frequency (real time)
+        config = getattr(env.unwrapped, "config", None) or {}
+        fps = float(config.get("policy_frequency") or (env.metadata or {}).get("render_fps") or 10) / max(1, args.gif_stride)
         write_gif(args.gif, frames, fps)
         summary["gif"] = args.gif
 

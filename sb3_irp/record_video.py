@@ -20,15 +20,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     with one_line_errors("sb3_irp.record_video"):
         register(require_envs=False)
-        if wants_help(argv):
-            zoo_argv = argv
-        else:
+        zoo_argv, env_id = argv, None
+        if not wants_help(argv):
             zoo_argv, _, env_id = prepare_argv(argv, "sb3_irp.record_video")
-            from sb3_irp.zoo.algos import set_load_context
-
-            set_load_context(expected_env=env_id, buffer_size=1)
         set_torch_threads(argv)
-        with patched_argv(zoo_argv):
+        from sb3_irp.zoo.algos import load_context
+
+        with patched_argv(zoo_argv), load_context(expected_env=env_id, buffer_size=1):
             runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=True)
 
 

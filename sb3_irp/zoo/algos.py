@@ -15,7 +15,9 @@ refuse a model of another algorithm or scenario, and name the TensorBoard run af
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 from typing import Any, ClassVar
 
 from stable_baselines3 import DDPG
@@ -27,10 +29,16 @@ from sb3_irp.zoo.meta import check_model_file
 _LOAD_CONTEXT: dict[str, Any] = {"expected_env": None, "overrides": {}}
 
 
-def set_load_context(expected_env: str | None = None, **overrides: Any) -> None:
-    """Make every later ``load`` of a zoo algorithm expect ``expected_env`` and default ``overrides``."""
-    _LOAD_CONTEXT["expected_env"] = expected_env
-    _LOAD_CONTEXT["overrides"] = dict(overrides)
+@contextlib.contextmanager
+def load_context(expected_env: str | None = None, **overrides: Any) -> Iterator[None]:
+    """Within the block, ``load`` of a zoo algorithm expects ``expected_env`` and defaults ``overrides``."""
+    saved = dict(_LOAD_CONTEXT)
+    _LOAD_CONTEXT.update(expected_env=expected_env, overrides=dict(overrides))
+    try:
+        yield
+    finally:
+        _LOAD_CONTEXT.clear()
+        _LOAD_CONTEXT.update(saved)
 
 
 def _env_attr(env: Any, name: str) -> Any:

@@ -1,0 +1,76 @@
+"""``python -m sb3_irp.zoo.quickstart``: a short IRP+UP training run on scenario 1, then a GIF of the agent.
+
+Runs ``python -m sb3_irp.train --algo irp_up --env irp-obstacles-v0`` with ``zoo_configs/irp_up.yml`` and a
+small budget (``-n``, default 5000 steps, with ``learning_starts`` 1000 and ``batch_size`` 64 instead of the
+paper-scale 5000 / 256 so that it fits in a few minutes on 2 CPU cores), a progress bar and two small
+evaluations; then ``python -m sb3_irp.evaluate`` on a few seeded episodes with a GIF of the first one.
+Prints where the model, the TensorBoard logs and the GIF are. Extra arguments go to ``sb3_irp.train``
+(e.g. ``-- --seed 3``). The budget is far too small to learn the task: it shows the pipeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+ALGO = "irp_up"
+ENV = "irp-obstacles-v0"
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m sb3_irp.zoo.quickstart", description=__doc__.splitlines()[0])
+    p.add_argument("-n", "--n-timesteps", type=int, default=5000, help="training steps (default: 5000)")
+    p.add_argument("-f", "--log-folder", default="logs", help="rl_zoo3 log folder (default: logs)")
+    p.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")
+    p.add_argument("--episodes", type=int, default=5, help="evaluation episodes after training (default: 5)")
+    p.add_argument("train_args", nargs=argparse.REMAINDER, help="extra sb3_irp.train arguments after --")
+    args = p.parse_args(argv)
+    extra = [a for a in args.train_args if a != "--"]
+
+    from huggingface_sb3 import EnvironmentName
+    from rl_zoo3.utils import get_latest_run_id
+
+    from sb3_irp import evaluate, train
+    from sb3_irp.zoo.cli import one_line_errors
+
+    learning_starts = min(1000, max(args.n_timesteps // 5, 1))
+    train_argv = [
+        "--algo", ALGO,
+        "--env", ENV,
+        "-n", str(args.n_timesteps),
+        "--seed", str(args.seed),
+        "-f", args.log_folder,
+        "--eval-freq", str(max(args.n_timesteps // 2, 1)),
+        "--eval-episodes", "3",
+        "--verbose", "0",
+        "-P",
+        "-params", f"learning_starts:{learning_starts}", "batch_size:64",
+        *extra,
+    ]  # fmt: skip
+    print(f"Training {ALGO} on {ENV} for {args.n_timesteps} steps: python -m sb3_irp.train {' '.join(train_argv)}")
+    start = time.time()
+    train.main(train_argv)
+    trained = time.time() - start
+
+    log_path = Path(args.log_folder) / ALGO
+    run_dir = log_path / f"{ENV}_{get_latest_run_id(str(log_path), EnvironmentName(ENV))}"
+    model = run_dir / f"{ENV}.zip"
+    gif = run_dir / f"{ALGO}-{ENV}.gif"
+    print(f"Evaluating {model} on {args.episodes} seeded episodes")
+    with one_line_errors("sb3_irp.zoo.quickstart"):
+        summary = evaluate.evaluate(["--model", str(model), "-n", str(args.episodes), "--gif", str(gif), "--gif-stride", "2"])
+    tb = Path(args.log_folder) / "tensorboard" / ENV
+    print()
+    print(f"Done in {time.time() - start:.0f} s (training {trained:.0f} s).")
+    print(f"  model:       {model}")
+    print(f"  TensorBoard: {tb}   (tensorboard --logdir {Path(args.log_folder) / 'tensorboard'})")
+    print(f"  GIF:         {gif}")
+    print(f"  evaluation:  {summary['output']}")
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
