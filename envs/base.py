@@ -283,6 +283,7 @@ def validate_config(config: dict[str, Any]) -> None:
     _number("action_ranges.d_max", r["d_max"], 0.0, lo_open=True)
     _number("action_ranges.v_max", r["v_max"], 0.0, lo_open=True)
     _number("action_ranges.ds_margin", r["ds_margin"], 0.0)
+    _number("action_ranges.ds_ratio", r["ds_ratio"], 0.0)
     _number("control_ranges.acceleration", c["control_ranges"]["acceleration"], 0.0, lo_open=True)
     _number("control_ranges.steering", c["control_ranges"]["steering"], 0.0, math.pi / 4)
 

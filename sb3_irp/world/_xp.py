@@ -4,14 +4,23 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from array_api_compat import array_namespace
+from array_api_compat import numpy as _numpy_xp
 
 Array = Any
 
 
 def namespace(*arrays: Array):
-    """The array namespace of the (non-scalar) arguments."""
-    return array_namespace(*[a for a in arrays if a is not None and not isinstance(a, (int, float))])
+    """The array namespace of the (non-scalar) arguments.
+
+    All-numpy arguments (the env's batch of one) take a fast path: ``array_namespace`` costs ~10 us
+    per call, a noticeable share of an env step.
+    """
+    arrays = [a for a in arrays if a is not None and not isinstance(a, (int, float))]
+    if all(isinstance(a, (np.ndarray, np.generic)) for a in arrays):
+        return _numpy_xp
+    return array_namespace(*arrays)
 
 
 def replace_fields(x: Array, values: dict[int, Array], xp=None) -> Array:

@@ -72,17 +72,20 @@ class ActionRanges:
     * ``d_target`` in ``[-d_max, d_max]`` m of the target lane centre (+-1.25 lanes of 4 m: the
       target lane and both neighbours are reachable).
     * ``s_dot_target`` in ``[0, v_max]`` m/s.
-    * ``s_target = s + T*(s_dot + s_dot_target)/2 + a_s*ds_margin``: the longitudinal goal is an offset
-      of +-``ds_margin`` m around the distance a constant-acceleration profile between the two speeds
-      covers. An absolute ``s_target`` range would make most (T, s, s_dot) combinations infeasible
-      (reversing or overshooting quintics); this parametrisation keeps every action a drivable goal.
+    * ``s_target = s + D + a_s*(ds_ratio*|D| + ds_margin)`` with ``D = T*(s_dot + s_dot_target)/2``
+      the distance a constant-acceleration profile between the two speeds covers: the longitudinal
+      goal is an offset of +-50 % (+-1 m) around it. An absolute ``s_target`` range would make most
+      (T, s, s_dot) combinations infeasible (reversing or overshooting quintics), and a fixed metre
+      margin reverses the car at low speed; this parametrisation keeps every action a drivable goal
+      (at rest, at most ``ds_margin`` m backwards).
     """
 
     t_min: float = 1.0
     t_max: float = 5.0
     d_max: float = 5.0
     v_max: float = 16.7
-    ds_margin: float = 5.0
+    ds_ratio: float = 0.5
+    ds_margin: float = 1.0
 
 
 @dataclass

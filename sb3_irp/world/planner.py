@@ -138,7 +138,8 @@ def goal_from_action(action: Array, ego: Array, spec: WorldSpec) -> Array:
     T = r.t_min + 0.5 * (a[..., 0] + 1.0) * (r.t_max - r.t_min)
     d = a[..., 1] * r.d_max
     v = 0.5 * (a[..., 3] + 1.0) * r.v_max
-    s = ego[..., EGO_S] + T * 0.5 * (ego[..., EGO_S_DOT] + v) + a[..., 2] * r.ds_margin
+    dist = T * 0.5 * (ego[..., EGO_S_DOT] + v)
+    s = ego[..., EGO_S] + dist + a[..., 2] * (r.ds_ratio * xp.abs(dist) + r.ds_margin)
     return xp.stack(xp.broadcast_arrays(T, d, s, v), axis=-1)
 
 
@@ -150,5 +151,6 @@ def action_from_goal(goal: Array, ego: Array, spec: WorldSpec) -> Array:
     a0 = 2.0 * (T - r.t_min) / (r.t_max - r.t_min) - 1.0
     a1 = d / r.d_max
     a3 = 2.0 * v / r.v_max - 1.0
-    a2 = (s - ego[..., EGO_S] - T * 0.5 * (ego[..., EGO_S_DOT] + v)) / r.ds_margin
+    dist = T * 0.5 * (ego[..., EGO_S_DOT] + v)
+    a2 = (s - ego[..., EGO_S] - dist) / (r.ds_ratio * xp.abs(dist) + r.ds_margin)
     return xp.stack(xp.broadcast_arrays(a0, a1, a2, a3), axis=-1)
