@@ -23,17 +23,18 @@ input of step ``k`` is the one that moves the model from ``p_k`` exactly to ``p_
     chi_k  = atan2(y_{k+1} - y_k, x_{k+1} - x_k)       course of step k
     a_k    = (v_{k+1} - v_k) / dt
     beta_k = chi_k - psi_k,   delta_k = arctan(2 tan beta_k)
-    psi_{k+1} = psi_k + v_k sin(beta_k) (2 / L) dt,    psi_0 = measured heading
+    psi_{k+1} = psi_k + v_k sin(beta_k) (2 / L) dt
 
 The heading recursion is the bicycle's zero dynamics (a stable first-order lag of time constant
 ``L / (2 v)``: the axis trails the course by the slip angle). Its start ``psi_0`` is the reference
-heading the previous call predicted for now, so the heading reference is integrated along the plan
-(and across re-plans that start where the previous reference is); on the first call, after
-:meth:`PlanTracker.reset` or after a jump it is the measured heading. A plan does not carry the slip
+heading the previous call predicted for now if the plan's point now is within ``0.5 |v| dt`` (at most
+0.5 m) of the point it predicted, so the heading reference is integrated along the plan (and across
+re-plans that start where the vehicle is); on the first call, after :meth:`PlanTracker.reset` or after
+a jump it is the measured heading. A plan does not carry the slip
 angle at its start: the steady-state guess ``psi = chi - arcsin(L chi_dot / 2v)`` neglects
 ``d beta / dt`` and, reset at every 10 Hz re-plan, left 9 cm of cross-track error on a 3 s lane change;
-restarting from the measured heading at every call removes the heading error state and cut the
-recovery from a 1 m offset at 25 m/s to a crawl (0.36 m left after 3 s).
+restarting from the measured heading at every call removes the heading error state and slowed the
+recovery from a 1 m offset at 25 m/s to a crawl (0.36 m left after 3 s, against 0.02 m).
 The feedforward of "now" is the acceleration between the plan speeds of the next two steps, i.e. the
 plan's acceleration at ``~t + dt``, not at ``t``: a tracker that re-plans from the measured state and
 reads the plan at ``tau = 0`` replays the input the state was measured with (the speed freezes, see
@@ -63,8 +64,9 @@ gives the first gain ``K_0``; the command is ``u = u_ref,0 - K_0 dz_0``, clipped
 ``|a| <= max_acceleration`` (m/s^2) and ``|delta| <= max_steering`` (rad). This is exactly the first
 move of the linear MPC with the same quadratic cost and model, without input constraints; the
 constraints are inactive for comfortable plans (a 3.5 m lane change at 10 m/s in 3 s needs 0.10 rad
-of steering). With the default weights a 1 m lateral offset is removed in ~1.4 s with <= 3.4 m/s^2
-of lateral acceleration and ~4 cm of overshoot at 10 and 25 m/s. Cost: ~0.2 ms per call (numpy).
+of steering). With the default weights a 1 m lateral offset is below 5 cm after 1.35 s at 10 m/s and
+1.5 s at 25 m/s, with <= 3.4 m/s^2 of lateral acceleration and 4 cm of overshoot. Cost: ~0.3 ms per
+call (numpy). Numbers and the comparison with a nonlinear MPC: ``docs/tracking.md``.
 
 Units: m, s, rad, m/s, m/s^2 throughout. Single (unbatched) plans only.
 """

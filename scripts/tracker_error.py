@@ -20,6 +20,10 @@ Scenarios (re-plans every 0.1 s toward the same absolute goal while more than 0.
 * ``replan_meas``: re-plan from the measured position and velocity ``v (cos, sin)(psi + beta)``, ``beta``
   the slip of the last steering, accelerations from the previous plan.
 * ``replan_nobeta``: as ``replan_meas`` but ``d_dot = v sin(psi)``, ``s_dot = v cos(psi)`` (slip ignored).
+* ``replan_pos``: re-plan from the measured position with the previous plan's velocities and
+  accelerations (the env's default ``replan_from="perceived_position"``, without noise).
+* ``env_default``: ``replan_pos`` with the env's default noise: localization 0.1 m std on ``s`` and ``d``
+  of the re-planning start, actuation 0.3 m/s^2 and 0.005 rad std per sim step.
 
 Errors, over ``[0, T + 2]`` s: cross-track = signed distance of the vehicle centre to the reference path
 ``y(x)`` of the original plan; heading = ``psi - psi_ref`` at the nearest path point, ``psi_ref`` the
@@ -83,8 +87,10 @@ def ego_from_state(z: np.ndarray, steering: float, prev_plan, t_prev: float, mod
     ego[EGO_S], ego[EGO_D] = z[0], z[1]
     beta = math.atan(0.5 * math.tan(steering)) if mode == "meas" else 0.0
     ego[EGO_S_DOT], ego[EGO_D_DOT] = z[3] * math.cos(z[2] + beta), z[3] * math.sin(z[2] + beta)
+    if mode in ("plan", "pos"):
+        ego[EGO_S_DOT], ego[EGO_D_DOT] = e[P_S_DOT], e[P_D_DOT]
     if mode == "plan":
-        ego[EGO_S], ego[EGO_D], ego[EGO_S_DOT], ego[EGO_D_DOT] = e[P_S], e[P_D], e[P_S_DOT], e[P_D_DOT]
+        ego[EGO_S], ego[EGO_D] = e[P_S], e[P_D]
     ego[EGO_S_DDOT], ego[EGO_D_DDOT] = e[P_S_DDOT], e[P_D_DDOT]
     ego[EGO_HEADING], ego[EGO_LENGTH], ego[EGO_WIDTH] = z[2], LENGTH, 2.0
     return ego
@@ -214,8 +220,12 @@ def simulate(ctrl, T: float, scenario: str, seed: int = 0):
     for k in range(steps + 1):
         t = k * DT
         z = np.array([*veh.position, veh.heading, veh.speed])
-        if scenario.startswith("replan") and k > 0 and k % 2 == 0 and T - t > 0.5 - 1e-9:
-            ego = ego_from_state(z, steer, p, t - t_plan, scenario.split("_")[1])
+        if scenario.startswith(("replan", "env")) and k > 0 and k % 2 == 0 and T - t > 0.5 - 1e-9:
+            mode = "pos" if scenario == "env_default" else scenario.split("_")[1]
+            perceived = z.copy()
+            if scenario == "env_default":
+                perceived[:2] += 0.1 * rng.standard_normal(2)
+            ego = ego_from_state(perceived, steer, p, t - t_plan, mode)
             p, t_plan = plan(ego, np.array([T - t, goal[1], goal[2], goal[3]])), t
         log.append(z)
         track.append(z[1] - float(evaluate(p, np.asarray(t - t_plan))[P_D]))
@@ -227,6 +237,9 @@ def simulate(ctrl, T: float, scenario: str, seed: int = 0):
         if scenario == "noise":
             steer += 0.01 * rng.standard_normal()
             acc += 0.2 * rng.standard_normal()
+        elif scenario == "env_default":
+            steer += 0.005 * rng.standard_normal()
+            acc += 0.3 * rng.standard_normal()
         veh.act({"acceleration": acc, "steering": steer})
         veh.step(DT)
     return p0, np.array(log), np.array(track), 1e3 * cpu / steps
@@ -264,7 +277,7 @@ def main() -> None:
         f" {'v max':>6s} {'track':>9s} {'ms/call':>7s}"
     )
     print(f"{'':13s} {'s':>2s} {'':12s} {'m':>9s} {'m':>9s} {'deg':>8s} {'deg':>8s} {'m/s':>6s} {'m':>9s}")
-    for scenario in ("nominal", "noise", "replan_plan", "replan_meas", "replan_nobeta"):
+    for scenario in ("nominal", "noise", "replan_plan", "replan_pos", "replan_meas", "replan_nobeta", "env_default"):
         for T in (3.0, 4.0, 5.0):
             for name, ctrl in ctrls.items():
                 p0, log, track, ms = simulate(ctrl, T, scenario)
@@ -288,7 +301,7 @@ def plot(traces, ctrls, out: Path) -> None:
     fig, axes = plt.subplots(3, 3, figsize=(15, 10.5), sharex="col")
     styles = {"ltv_mpc": "-", "nmpc": ":", "stanley": "--", "pure_pursuit": "-."}
     replans = {
-        "replan_plan": "from previous plan's state",
+        "env_default": "env default (perceived position, noise)",
         "replan_meas": "from measured v (psi + beta)",
         "replan_nobeta": "from measured v (psi), slip ignored",
     }
