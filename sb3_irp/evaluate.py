@@ -18,7 +18,9 @@ import argparse
 import contextlib
 import io
 import json
+import os
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -183,6 +185,8 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
     make_kwargs = dict(env_kwargs)
     if args.gif:
         make_kwargs["render_mode"] = "rgb_array"
+        # headless: without it SDL prints "error: XDG_RUNTIME_DIR is invalid" (frames are fine either way)
+        os.environ.setdefault("XDG_RUNTIME_DIR", tempfile.gettempdir())
 
     import gymnasium as gym
     from stable_baselines3.common.vec_env import DummyVecEnv

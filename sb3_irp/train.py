@@ -20,6 +20,7 @@ Ctrl-C stops training and saves the model (rl_zoo3 catches ``KeyboardInterrupt``
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
 from collections.abc import Sequence
@@ -57,6 +58,7 @@ _FLAGS = {
     "-params --hyperparams": {"nargs": "+", "default": None},
     "--env-kwargs": {"nargs": "+", "default": None},
     "--eval-env-kwargs": {"nargs": "+", "default": None},
+    "--gym-packages": {"nargs": "+", "default": []},
 }
 
 
@@ -66,6 +68,11 @@ def prepare_argv(argv: Sequence[str]) -> list[str]:
     if wants_help(argv):
         return argv
     args = parse_known(pre_parser(_FLAGS), argv)
+    for module in args.gym_packages:  # as rl_zoo3 does, so that their envs pass the check below
+        try:
+            importlib.import_module(module)
+        except ImportError as exc:
+            raise ZooError(f"--gym-packages: cannot import {module}: {exc}") from exc
     extra: list[str] = []
     if not has_flag(argv, "--algo"):
         extra += ["--algo", args.algo]

@@ -81,6 +81,12 @@ def register(require_envs: bool = False) -> None:
     # rl_zoo3's ExperimentManager builds its --eval-freq callback by this module-level name: swapping it adds
     # eval/collision_rate, eval/avg_reward_per_step and eval/offroad_rate while keeping rl_zoo3's flags.
     rl_zoo3.exp_manager.EvalCallback = MetricsEvalCallback
+    # -optimize: all five are DDPG underneath; sample their common hyperparameters with rl_zoo3's DDPG sampler
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+
+    for name in ZOO_ALGOS:
+        HYPERPARAMS_SAMPLER.setdefault(name, HYPERPARAMS_SAMPLER["ddpg"])
+        HYPERPARAMS_CONVERTER.setdefault(name, HYPERPARAMS_CONVERTER["ddpg"])
 
 
 __all__ = [
