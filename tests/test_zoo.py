@@ -165,6 +165,7 @@ def test_evaluate_writes_json_and_gif(trained, tmp_path):
 
 
 def test_record_video(trained, tmp_path):
+    pytest.importorskip("moviepy", reason="rl_zoo3's record_video writes mp4 with moviepy (SB3's VecVideoRecorder)")
     from sb3_irp import record_video
 
     record_video.main(["--algo", "ddpg", "--env", ENV, "-f", str(trained), "-n", "20", "-o", str(tmp_path)])
