@@ -46,6 +46,8 @@ def build(args):
     rng = np.random.default_rng(0)
     n = args.buffer
     variants = {"ddpg": None, "rp": ("rp", False), "irp": ("irp", False), "irp_up": ("irp", True)}
+    if args.bf16:
+        variants["irp_up_bf16"] = ("irp", True)
     models = {}
     for name, cfg in variants.items():
         if args.only and name not in args.only and name != "ddpg":
@@ -69,6 +71,7 @@ def build(args):
                 uncertainty=up,
                 horizon=args.horizon * spec.dt,
                 compile_targets=not args.eager,
+                rollout_dtype="bfloat16" if name.endswith("_bf16") else "float32",
                 **kwargs,
             )
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
@@ -84,55 +87,45 @@ def time_train(model, steps: int, batch: int) -> float:
 
 
 def profile(model, batch: int, reps: int = 20) -> None:
-    """Split one target computation into the actor/critic forwards and the world-model calls."""
-    import sb3_irp.irp.targets as targets_mod
-
+    """Split one target computation into its pieces (prologue, re-planning steps, epilogue) and compare
+    with the bare actor forwards it contains (the floor of IRP: H'-1 sequential forwards)."""
     builder = model._target_builder
     samples = model.replay_buffer.sample(batch)
-    names = ["advance", "features", "goal_from_action", "plan", "reward", "inflate_size"]
-    totals = {k: 0.0 for k in [*names, "actor", "critic"]}
-    originals = {k: getattr(targets_mod, k) for k in names}
+    totals: dict[str, float] = {}
+    pieces = dict(builder._compiled)
 
     def wrap(name, fn):
-        def timed(*a, **kw):
+        def timed(*a):
             t = time.perf_counter()
-            out = fn(*a, **kw)
-            totals[name] += time.perf_counter() - t
+            out = fn(*a)
+            totals[name] = totals.get(name, 0.0) + time.perf_counter() - t
             return out
 
         return timed
 
-    for k, fn in originals.items():
-        setattr(targets_mod, k, wrap(k, fn))
-    actor, critic = wrap("actor", model.actor_target), wrap("critic", model.critic_target)
-
-    class Net:  # keep .parameters() for the dtype lookup
-        def __init__(self, module, fn):
-            self.module, self.fn = module, fn
-
-        def __call__(self, *a):
-            return self.fn(*a)
-
-        def parameters(self):
-            return self.module.parameters()
-
+    builder._compiled = {name: wrap(name, fn) for name, fn in pieces.items()}
     try:
         with th.no_grad():
-            builder(samples, Net(model.actor_target, actor), Net(model.critic_target, critic))  # warm-up
-            for k in totals:
-                totals[k] = 0.0
+            builder(samples, model.actor_target, model.critic_target)  # warm-up
+            totals.clear()
             t0 = time.perf_counter()
             for _ in range(reps):
-                builder(samples, Net(model.actor_target, actor), Net(model.critic_target, critic))
+                builder(samples, model.actor_target, model.critic_target)
             total = (time.perf_counter() - t0) / reps * 1e3
+            obs = samples.observations
+            n_fwd = builder.horizon_steps - 1 if builder.prediction == "irp" else 0
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                for _ in range(n_fwd):
+                    model.actor_target(obs)
+            actor_only = (time.perf_counter() - t0) / reps * 1e3
     finally:
-        for k, fn in originals.items():
-            setattr(targets_mod, k, fn)
-    print(f"  target computation: {total:.2f} ms")
-    for k, v in sorted(totals.items(), key=lambda kv: -kv[1]):
-        print(f"    {k:18s} {v / reps * 1e3:7.2f} ms")
-    rest = total - sum(totals.values()) / reps * 1e3
-    print(f"    {'(glue)':18s} {rest:7.2f} ms")
+        builder._compiled = pieces
+    print(f"  target computation: {total:.2f} ms per batch")
+    for k, v in totals.items():
+        print(f"    {k:10s} {v / reps * 1e3:7.2f} ms")
+    print(f"    {'(glue)':10s} {total - sum(totals.values()) / reps * 1e3:7.2f} ms")
+    print(f"  for reference, {n_fwd} bare actor forwards: {actor_only:.2f} ms")
 
 
 def main() -> None:
@@ -147,6 +140,7 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", default=None, help="subset of rp irp irp_up (DDPG always runs)")
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the world-model parts of the targets")
+    parser.add_argument("--bf16", action="store_true", help="also time irp_up with rollout_dtype='bfloat16'")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 

@@ -56,6 +56,7 @@ def main() -> int:
     parser.add_argument("--margin", type=float, default=0.2, help="required success-rate improvement")
     parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the targets")
+    parser.add_argument("--verbose", type=int, default=0, help="1: SB3's training logs every 20 episodes")
     args = parser.parse_args()
     th.set_num_threads(1)
 
@@ -76,6 +77,7 @@ def main() -> int:
         policy_kwargs=dict(net_arch=list(args.net_arch)),
         compile_targets=not args.eager,
         seed=args.seed,
+        verbose=args.verbose,
     )
     eval_seed = 10_000 + args.seed
     before = evaluate(model, args.env, config, args.episodes, eval_seed)

@@ -156,3 +156,18 @@ def test_buffer_errors():
     bad = dict(w, others=np.zeros((1, 3, 8, 7), dtype=np.float32))
     with pytest.raises(ValueError, match="K=3, H=7"):
         buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world=bad)
+
+
+def test_sb3_fields_equal_replay_buffer_samples():
+    """The SB3 part of a sample equals what ReplayBuffer._get_samples returns for the same rows."""
+    from stable_baselines3.common.buffers import ReplayBuffer
+
+    model = collect(False)
+    buf = model.replay_buffer
+    inds = np.arange(buf.size())
+    np.random.seed(3)
+    ours = buf._get_samples(inds)
+    np.random.seed(3)
+    theirs = ReplayBuffer._get_samples(buf, inds)
+    for a, b in zip(ours[:5], theirs[:5], strict=True):
+        assert a.dtype == b.dtype and th.equal(a, b)

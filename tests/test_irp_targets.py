@@ -298,3 +298,22 @@ def test_compiled_targets_equal_eager(prediction):
             assert th.equal(a, b)
         else:
             np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_bf16_rollouts_close_to_float32():
+    """rollout_dtype='bfloat16' (opt-in speed) changes IRP targets by rounding only; RP is unaffected."""
+    spec = WorldSpec()
+    actor, critic = make_nets(spec, double=False, scale=0.2)
+    samples = make_samples(spec, 128, seed=6, dtype=th.float32)
+    with th.no_grad():
+        ref = TargetBuilder(spec, GAMMA, "irp", False, 30)(samples, actor, critic)
+        bf16 = TargetBuilder(spec, GAMMA, "irp", False, 30, rollout_dtype="bfloat16")(samples, actor, critic)
+        rp = TargetBuilder(spec, GAMMA, "rp", False, 30)(samples, actor, critic)
+        rp16 = TargetBuilder(spec, GAMMA, "rp", False, 30, rollout_dtype="bfloat16")(samples, actor, critic)
+    assert th.equal(rp.target, rp16.target)
+    same_end = ref.ended_collision == bf16.ended_collision
+    assert float(same_end.double().mean()) >= 0.95
+    diff = (ref.target - bf16.target).abs()[same_end]
+    assert float(diff.median()) < 0.05 and not th.equal(ref.target, bf16.target)
+    with pytest.raises(ValueError, match="rollout_dtype"):
+        TargetBuilder(spec, GAMMA, "irp", False, 30, rollout_dtype="float16")

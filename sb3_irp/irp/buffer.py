@@ -219,20 +219,29 @@ class WorldReplayBuffer(ReplayBuffer):
     def _get_samples_at(
         self, batch_inds: np.ndarray, env_indices: np.ndarray, env: VecNormalize | None = None
     ) -> WorldReplayBufferSamples:
-        """Samples at explicit ``(batch_inds, env_indices)``: the world rows match the transitions."""
-        data = (
-            self._normalize_obs(self.observations[batch_inds, env_indices, :], env),
-            self.actions[batch_inds, env_indices, :],
-            self._normalize_obs(self.next_observations[batch_inds, env_indices, :], env),
-            # Only use dones that are not due to timeouts
-            (self.dones[batch_inds, env_indices] * (1 - self.timeouts[batch_inds, env_indices])).reshape(-1, 1),
-            self._normalize_reward(self.rewards[batch_inds, env_indices].reshape(-1, 1), env),
+        """Samples at explicit ``(batch_inds, env_indices)``: the world rows match the transitions.
+
+        Same values as ``ReplayBuffer._get_samples``; the rows are gathered with one flat index per
+        array (``np.take``) and wrapped without a second copy (the gather already copied).
+        """
+        flat = np.asarray(batch_inds) * self.n_envs + np.asarray(env_indices)
+
+        def take(arr: np.ndarray) -> np.ndarray:
+            return np.take(arr.reshape(-1, *arr.shape[2:]), flat, axis=0)
+
+        def tensor(arr: np.ndarray) -> th.Tensor:
+            return th.as_tensor(arr, device=self.device)
+
+        dones = take(self.dones) * (1 - take(self.timeouts))  # only dones that are not due to timeouts
+        return WorldReplayBufferSamples(
+            tensor(self._normalize_obs(take(self.observations), env)),
+            tensor(take(self.actions)),
+            tensor(self._normalize_obs(take(self.next_observations), env)),
+            tensor(dones.reshape(-1, 1)),
+            tensor(self._normalize_reward(take(self.rewards).reshape(-1, 1), env)),
+            None,
+            tensor(take(self.world_ego)),
+            tensor(take(self.world_others)),
+            tensor(take(self.world_mask)),
+            tensor(take(self.world_road)),
         )
-        world = (
-            self.world_ego[batch_inds, env_indices],
-            self.world_others[batch_inds, env_indices],
-            self.world_mask[batch_inds, env_indices],
-            self.world_road[batch_inds, env_indices],
-        )
-        base = tuple(map(self.to_torch, data))
-        return WorldReplayBufferSamples(*base, None, *map(self.to_torch, world))

@@ -60,6 +60,9 @@ class IRP(DDPG):
         env's stored prediction horizon
     :param compile_targets: ``torch.compile`` the world-model arithmetic of the targets (about 4x less
         time in it; the first update compiles for ~10-20 s; falls back to eager if compiling fails)
+    :param rollout_dtype: ``"float32"`` (default, exact) or ``"bfloat16"`` (the target actor's forwards
+        in the IRP re-planning loop under bf16 autocast: ~1.5x faster IRP updates on CPUs with bf16
+        matrix units, at ~1e-2 deviations of the predicted actions)
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -90,6 +93,7 @@ class IRP(DDPG):
         uncertainty: bool = False,
         horizon: float = 3.0,
         compile_targets: bool = True,
+        rollout_dtype: str = "float32",
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -123,6 +127,7 @@ class IRP(DDPG):
         self.uncertainty = uncertainty
         self.horizon = horizon
         self.compile_targets = compile_targets
+        self.rollout_dtype = rollout_dtype
         #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
         self.world_spec_dict: dict | None = None
         self.horizon_steps: int | None = None
@@ -214,6 +219,7 @@ class IRP(DDPG):
             self.horizon_steps,
             device=self.device,
             compile=bool(self.compile_targets),
+            rollout_dtype=self.rollout_dtype,
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:

@@ -47,6 +47,7 @@ from sb3_irp.world.layout import (
 from sb3_irp.world.planner import Plan
 
 PREDICTIONS = ("rp", "irp")
+ROLLOUT_DTYPES = ("float32", "bfloat16")
 
 
 class TargetOutput(NamedTuple):
@@ -113,6 +114,9 @@ class TargetBuilder:
         included; epilogue with the bootstrap value): each fuses ~100-300 small tensor ops into a few
         C++ loops around the networks' matmuls. Falls back to eager, with a warning, if compilation
         fails (e.g. no C++ compiler).
+    :param rollout_dtype: ``"float32"`` (exact) or ``"bfloat16"``: the target actor's forwards inside
+        the IRP re-planning loop run under bf16 autocast (~3x faster matmuls on CPUs with AMX/AVX512-BF16;
+        actions differ by ~1e-2). The bootstrap ``Q'(o_H', pi'(o_H'))`` and RP stay float32.
     """
 
     def __init__(
@@ -125,6 +129,7 @@ class TargetBuilder:
         device: th.device | str = "cpu",
         dtype: th.dtype = th.float32,
         compile: bool = False,
+        rollout_dtype: str = "float32",
     ):
         if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
@@ -149,6 +154,9 @@ class TargetBuilder:
         # one contiguous [2, 2] per step: the compiled step sees the same input layout for every k
         self._ego_cov_steps = [c.clone() for c in self.ego_cov]
         self.compile = bool(compile)
+        if rollout_dtype not in ROLLOUT_DTYPES:
+            raise ValueError(f"rollout_dtype must be one of {ROLLOUT_DTYPES}, got {rollout_dtype!r}")
+        self.rollout_dtype = rollout_dtype
         self._eager = {"prologue": self._prologue, "step": self._irp_step, "epilogue": self._epilogue}
         self._compiled = dict(self._eager)
         if self.compile:
@@ -200,7 +208,12 @@ class TargetBuilder:
         """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: ``ego_{k+1}``, its seen version and ``o_{k+1}``."""
         spec = self.spec
         net_dtype = next(actor.parameters()).dtype
-        action = actor(obs.to(net_dtype)).to(ego.dtype)
+        if self.rollout_dtype == "bfloat16":
+            with th.autocast(device_type=obs.device.type, dtype=th.bfloat16):
+                action = actor(obs.to(net_dtype))
+            action = action.to(ego.dtype)
+        else:
+            action = actor(obs.to(net_dtype)).to(ego.dtype)
         ego_next = advance(ego, plan(ego, goal_from_action(action, ego, spec)), spec.dt)
         seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
         return ego_next, seen, features(seen, others_next, mask, road, spec)
