@@ -11,6 +11,7 @@ rate by at least ``--margin``.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 
@@ -55,25 +56,31 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--margin", type=float, default=0.2, help="required success-rate improvement")
     parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
+    parser.add_argument("--batch", type=int, default=128)
+    parser.add_argument("--lr", type=float, default=3e-4)
+    parser.add_argument("--noise", type=float, default=0.2, help="std of the Gaussian exploration noise")
+    parser.add_argument("--horizon", type=float, default=3.0)
+    parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
+    parser.add_argument("--save", default=None, help="save the trained model here")
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the targets")
     parser.add_argument("--verbose", type=int, default=0, help="1: SB3's training logs every 20 episodes")
     args = parser.parse_args()
     th.set_num_threads(1)
 
-    config = {"uncertainty": bool(args.uncertainty)}
+    config = {**args.config, "uncertainty": bool(args.uncertainty)}
     env = make_vec_env(args.env, n_envs=1, seed=args.seed, env_kwargs=dict(config=config))
     model = IRP(
         "MlpPolicy",
         env,
         prediction=args.prediction,
         uncertainty=args.uncertainty,
-        horizon=3.0,
-        learning_rate=3e-4,
+        horizon=args.horizon,
+        learning_rate=args.lr,
         buffer_size=args.steps,
         learning_starts=1000,
-        batch_size=128,
+        batch_size=args.batch,
         gamma=0.99,
-        action_noise=NormalActionNoise(np.zeros(4), 0.2 * np.ones(4)),
+        action_noise=NormalActionNoise(np.zeros(4), args.noise * np.ones(4)),
         policy_kwargs=dict(net_arch=list(args.net_arch)),
         compile_targets=not args.eager,
         seed=args.seed,
@@ -85,6 +92,8 @@ def main() -> int:
     t0 = time.time()
     model.learn(args.steps, log_interval=20)
     print(f"trained {args.steps} steps in {time.time() - t0:.0f} s", flush=True)
+    if args.save:
+        model.save(args.save)
     after = evaluate(model, args.env, config, args.episodes, eval_seed)
     print(f"trained:   {after}")
     ok = after["is_success"] >= before["is_success"] + args.margin
