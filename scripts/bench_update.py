@@ -50,7 +50,7 @@ def build(args):
         variants["irp_up_bf16"] = ("irp", True)
     models = {}
     for name, cfg in variants.items():
-        if args.only and name not in args.only and name != "ddpg":
+        if args.only and name not in args.only and name != "ddpg" and not (name.endswith("_bf16") and args.bf16):
             continue
         up = bool(cfg and cfg[1])
         spec = WorldSpec(inflate_observation=up)

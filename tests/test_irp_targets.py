@@ -280,19 +280,22 @@ def test_near_miss_is_safe_for_rp_and_a_collision_under_up():
     assert float(outs["rp_up"].bootstrap[0]) == 0.0
 
 
-@pytest.mark.parametrize("prediction", ["rp", "irp"])
-def test_compiled_targets_equal_eager(prediction):
+@pytest.mark.parametrize("prediction,rollout_dtype", [("rp", "float32"), ("irp", "float32"), ("irp", "bfloat16")])
+def test_compiled_targets_equal_eager(prediction, rollout_dtype):
     """``compile=True`` (IRP's default) computes the same targets as the eager code (UP on: every piece runs)."""
     spec = WorldSpec(inflate_observation=True)
     actor, critic = make_nets(spec, double=False, scale=0.2)
     samples = make_samples(spec, 64, seed=5, dtype=th.float32)
     outs = []
     for compile_ in (False, True):
-        builder = TargetBuilder(spec, GAMMA, prediction, True, 12, compile=compile_)
+        builder = TargetBuilder(spec, GAMMA, prediction, True, 12, compile=compile_, rollout_dtype=rollout_dtype)
         with th.no_grad():
             outs.append(builder(samples, actor, critic))
             if compile_:
                 assert not any(getattr(f, "failed", False) for f in builder._compiled.values()), "compile fell back"
+    if rollout_dtype == "bfloat16":  # compiled and eager bf16 matmuls round differently
+        assert float((outs[0].target - outs[1].target).abs().median()) < 0.05
+        return
     for a, b in zip(outs[0], outs[1], strict=True):
         if a.dtype == th.bool:
             assert th.equal(a, b)

@@ -206,14 +206,17 @@ class TargetBuilder:
 
     def _irp_step(self, actor, ego, obs, others_next, mask, road, cov_next):
         """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: ``ego_{k+1}``, its seen version and ``o_{k+1}``."""
-        spec = self.spec
-        net_dtype = next(actor.parameters()).dtype
+        obs = obs.to(next(actor.parameters()).dtype)
         if self.rollout_dtype == "bfloat16":
             with th.autocast(device_type=obs.device.type, dtype=th.bfloat16):
-                action = actor(obs.to(net_dtype))
-            action = action.to(ego.dtype)
+                action = actor(obs)
         else:
-            action = actor(obs.to(net_dtype)).to(ego.dtype)
+            action = actor(obs)
+        return self._irp_world(ego, action.to(ego.dtype), others_next, mask, road, cov_next)
+
+    def _irp_world(self, ego, action, others_next, mask, road, cov_next):
+        """The world-model part of a re-planning step (goal, plan, advance, inflate, ``f``)."""
+        spec = self.spec
         ego_next = advance(ego, plan(ego, goal_from_action(action, ego, spec)), spec.dt)
         seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
         return ego_next, seen, features(seen, others_next, mask, road, spec)
@@ -263,7 +266,8 @@ class TargetBuilder:
             others, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
             seen_list = [seen0, seen]
             for k in range(1, h):
-                ego, seen, obs = fn["step"](actor_target, ego, obs, others[:, k + 1], mask, road, self._ego_cov_steps[k + 1])
+                cov = self._ego_cov_steps[k + 1]
+                ego, seen, obs = fn["step"](actor_target, ego, obs, others[:, k + 1], mask, road, cov)
                 seen_list.append(seen)
             egos, obs_h = th.stack(seen_list, dim=1), obs  # [B, H'+1, 9]
         r0 = samples.rewards[:, 0].to(dtype)
