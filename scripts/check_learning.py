@@ -1,7 +1,18 @@
 """Learning check: IRP on scenario 1 (static obstacles) beats the untrained policy's success rate.
 
-    python scripts/check_learning.py                       # IRP, ~15k steps, a few minutes on 1 CPU thread
-    python scripts/check_learning.py --prediction rp --uncertainty --steps 20000
+    python scripts/check_learning.py                       # IRP, 40k steps (~10 min on 1 busy CPU thread)
+    python scripts/check_learning.py --prediction rp       # RP, 40k steps (~4 min)
+
+Measured on this project's CPU (seed 0, 20 evaluation episodes, defaults unless noted; the untrained
+policy drives into the first obstacle: success 0, collision 1):
+
+* ``--prediction rp``: success 0.25, collision 0.50, off-road 0.15 after 40k steps: passes.
+* IRP: success 0 after 40k, after 100k, and after 60k with ``--lr 3e-4 --noise 0.5``; 0 after 15k/30k
+  with [256, 256] nets. The learned critic is nearly flat in the action (Q(d_target = -4, 0, +4 m)
+  within 0.1-0.4 of each other in front of an obstacle) and the actor saturates to a lateral goal
+  alternating between +-5 m every step: in the IRP target, a_t acts only through the first 0.1 s of
+  motion before pi' re-plans, so while pi' still drives into the obstacle every action's target
+  contains the crash. RP follows a_t's plan for the whole 3 s, which is why it learns first.
 
 Prints the success/collision/off-road rates of the deterministic policy over ``--episodes`` evaluation
 episodes before and after training (same seeds) and exits 1 if training did not improve the success
@@ -51,14 +62,14 @@ def main() -> int:
     parser.add_argument("--env", default="irp-obstacles-v0")
     parser.add_argument("--prediction", default="irp", choices=["rp", "irp"])
     parser.add_argument("--uncertainty", action="store_true")
-    parser.add_argument("--steps", type=int, default=15_000)
-    parser.add_argument("--episodes", type=int, default=30)
+    parser.add_argument("--steps", type=int, default=40_000)
+    parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--margin", type=float, default=0.2, help="required success-rate improvement")
-    parser.add_argument("--net-arch", type=int, nargs="+", default=[256, 256])
-    parser.add_argument("--batch", type=int, default=128)
-    parser.add_argument("--lr", type=float, default=3e-4)
-    parser.add_argument("--noise", type=float, default=0.2, help="std of the Gaussian exploration noise")
+    parser.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument("--noise", type=float, default=0.3, help="std of the Gaussian exploration noise")
     parser.add_argument("--horizon", type=float, default=3.0)
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
     parser.add_argument("--save", default=None, help="save the trained model here")
