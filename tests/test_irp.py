@@ -63,6 +63,8 @@ def test_bad_inputs():
         small_model(horizon=1.5)  # stored: 10 steps of 0.1 s
     with pytest.raises(ValueError, match="positive multiple"):
         small_model(horizon=0.0)
+    with pytest.raises(ValueError, match="rollout_dtype"):
+        small_model(rollout_dtype="half")
     with pytest.raises(ValueError, match="exposing `world_spec`"):
         IRP("MlpPolicy", DummyVecEnv([NoWorldEnv]))
     with pytest.raises(ValueError, match="Minkowski-inflated"):
@@ -211,6 +213,7 @@ def test_save_load_round_trip(tmp_path):
         gradient_steps=3,
         policy_kwargs=dict(net_arch=[24, 12]),
         replay_buffer_kwargs=dict(handle_timeout_termination=True),
+        rollout_dtype="bfloat16",
     )
     model.learn(60)
     path = tmp_path / "model.zip"
@@ -229,6 +232,8 @@ def test_save_load_round_trip(tmp_path):
     assert loaded.train_freq.frequency == 2 and loaded.learning_rate == 3e-4
     assert loaded.policy_kwargs["net_arch"] == [24, 12] and loaded.policy_kwargs["n_critics"] == 1
     assert loaded.replay_buffer_class is WorldReplayBuffer
+    assert (loaded.compile_targets, loaded.rollout_dtype) == (False, "bfloat16")
+    assert loaded._target_builder.rollout_dtype == "bfloat16" and loaded._target_builder.horizon_steps == 8
     assert loaded.world_spec.to_dict() == model.world_spec.to_dict()
     assert "observations" not in loaded.replay_buffer.__dict__ and "world_others" not in loaded.replay_buffer.__dict__
     obs = env.reset()
