@@ -34,14 +34,8 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 
-from sb3_irp.world import advance, features, goal_from_action, inflate_size, plan, reward
+from sb3_irp.world import advance, features, goal_from_action, inflate_ego, inflate_others, plan, reward
 from sb3_irp.world.layout import (
-    EGO_HEADING,
-    EGO_LENGTH,
-    EGO_WIDTH,
-    OTH_HEADING,
-    OTH_LENGTH,
-    OTH_WIDTH,
     WorldSpec,
 )
 from sb3_irp.world.planner import Plan
@@ -165,14 +159,10 @@ class TargetBuilder:
     # ------------------------------------------------------------------ pieces
     def _inflate_ego(self, ego: th.Tensor, cov: th.Tensor) -> th.Tensor:
         """Ego ``[..., 9]`` with Minkowski-inflated length/width for the covariance ``cov [..., 2, 2]``."""
-        length, width = inflate_size(ego[..., EGO_LENGTH], ego[..., EGO_WIDTH], ego[..., EGO_HEADING], cov, self.k_sigma)
-        return th.cat([ego[..., :EGO_LENGTH], length[..., None], width[..., None], ego[..., EGO_WIDTH + 1 :]], dim=-1)
+        return inflate_ego(ego, cov, self.k_sigma)
 
     def _inflate_others(self, others: th.Tensor, cov: th.Tensor) -> th.Tensor:
-        length, width = inflate_size(
-            others[..., OTH_LENGTH], others[..., OTH_WIDTH], others[..., OTH_HEADING], cov, self.k_sigma
-        )
-        return th.cat([others[..., :OTH_LENGTH], length[..., None], width[..., None], others[..., OTH_WIDTH + 1 :]], dim=-1)
+        return inflate_others(others, cov, self.k_sigma)
 
     @staticmethod
     def _q(actor, critic, obs: th.Tensor) -> th.Tensor:

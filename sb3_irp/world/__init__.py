@@ -9,7 +9,7 @@ from sb3_irp.world.features import features
 from sb3_irp.world.layout import WorldSpec
 from sb3_irp.world.planner import Plan, action_from_goal, advance, evaluate, goal_from_action, plan, quintic_coefficients
 from sb3_irp.world.reward import is_offroad, reward
-from sb3_irp.world.uncertainty import inflate_size, inflate_world, propagate_covariance
+from sb3_irp.world.uncertainty import inflate_ego, inflate_others, inflate_size, inflate_world, propagate_covariance
 
 __all__ = [
     "Plan",
@@ -21,6 +21,8 @@ __all__ = [
     "evaluate",
     "features",
     "goal_from_action",
+    "inflate_ego",
+    "inflate_others",
     "inflate_size",
     "inflate_world",
     "is_offroad",

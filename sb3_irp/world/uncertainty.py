@@ -12,7 +12,7 @@ along ``n``; this is the tightest enclosing box with the vehicle's axes.
 
 from __future__ import annotations
 
-from sb3_irp.world._xp import Array, namespace, replace_fields
+from sb3_irp.world._xp import Array, namespace
 from sb3_irp.world.layout import (
     EGO_HEADING,
     EGO_LENGTH,
@@ -43,15 +43,27 @@ def inflate_size(length: Array, width: Array, heading: Array, cov: Array, k_sigm
     return length + 2.0 * k_sigma * xp.sqrt(var_u), width + 2.0 * k_sigma * xp.sqrt(var_n)
 
 
+def _inflated(x: Array, cov: Array, k_sigma: float, heading: int, length: int, width: int) -> Array:
+    """``x`` with fields ``length`` and ``width`` (adjacent) grown by :func:`inflate_size`."""
+    xp = namespace(x)
+    new_l, new_w = inflate_size(x[..., length], x[..., width], x[..., heading], cov, k_sigma)
+    sizes = xp.broadcast_to(xp.stack([new_l, new_w], axis=-1), (*x.shape[:-1], 2))
+    return xp.concat([x[..., :length], sizes, x[..., width + 1 :]], axis=-1)
+
+
+def inflate_ego(ego: Array, cov: Array, k_sigma: float) -> Array:
+    """Ego ``[..., 9]`` with Minkowski-inflated length and width; ``cov`` broadcasts to ``[..., >=2, >=2]``."""
+    return _inflated(ego, cov, k_sigma, EGO_HEADING, EGO_LENGTH, EGO_WIDTH)
+
+
+def inflate_others(others: Array, cov: Array, k_sigma: float) -> Array:
+    """Others ``[..., K, 7]`` with Minkowski-inflated length and width; ``cov`` broadcasts to ``[..., K, >=2, >=2]``."""
+    return _inflated(others, cov, k_sigma, OTH_HEADING, OTH_LENGTH, OTH_WIDTH)
+
+
 def inflate_world(ego: Array, others: Array, ego_cov: Array, others_cov: Array, k_sigma: float) -> tuple[Array, Array]:
     """Ego ``[..., 9]`` and others ``[..., K, 7]`` with Minkowski-inflated length and width.
 
     ``ego_cov`` broadcasts to ``[..., 4, 4]`` and ``others_cov`` to ``[..., K, 4, 4]``.
     """
-    xp = namespace(ego, others)
-    el, ew = inflate_size(ego[..., EGO_LENGTH], ego[..., EGO_WIDTH], ego[..., EGO_HEADING], ego_cov, k_sigma)
-    ol, ow = inflate_size(others[..., OTH_LENGTH], others[..., OTH_WIDTH], others[..., OTH_HEADING], others_cov, k_sigma)
-    return (
-        replace_fields(ego, {EGO_LENGTH: el, EGO_WIDTH: ew}, xp),
-        replace_fields(others, {OTH_LENGTH: ol, OTH_WIDTH: ow}, xp),
-    )
+    return inflate_ego(ego, ego_cov, k_sigma), inflate_others(others, others_cov, k_sigma)
