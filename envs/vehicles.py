@@ -344,3 +344,26 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
         if self.acceleration(ego_vehicle=new_following, front_vehicle=self) < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
             return False
         return self.acceleration(ego_vehicle=self, front_vehicle=new_preceding) >= -self.LANE_CHANGE_MAX_BRAKING_IMPOSED
+
+
+def lane_changes_per_minute(env, seeds, action: np.ndarray, max_steps: int | None = None) -> float:
+    """Lane changes per vehicle-minute of the traffic of an ``IRPEnv`` (unwrapped), over seeded episodes.
+
+    Each episode is driven with the fixed ``action`` until it ends (or ``max_steps`` policy steps); a
+    change is a step at which a participant's lane index differs from the previous step's.
+    """
+    changes, vehicle_seconds = 0, 0.0
+    for seed in seeds:
+        env.reset(seed=seed)
+        lanes = {id(v): v.lane_index for v in env._others}
+        steps = 0
+        while max_steps is None or steps < max_steps:
+            _, _, term, trunc, _ = env.step(action)
+            steps += 1
+            for v in env._others:
+                changes += v.lane_index != lanes[id(v)]
+                lanes[id(v)] = v.lane_index
+            vehicle_seconds += len(env._others) * env.world_spec.dt
+            if term or trunc:
+                break
+    return changes / (vehicle_seconds / 60.0)

@@ -26,6 +26,7 @@ import highway_env  # noqa: F401  (registers highway-v0)
 import numpy as np
 
 import envs
+from envs.vehicles import lane_changes_per_minute
 
 KEEP_LANE = np.array([0.0, 0.0, 0.0, 0.2])  # T = 3 s, d = 0, s_dot = 10 m/s
 
@@ -51,19 +52,7 @@ def steps_per_second(env: gym.Env, seconds: float, seed: int = 0, warmup: float 
 
 def lane_change_rate(p: float, episodes: int) -> float:
     env = gym.make("irp-traffic-v0", config={"perfect_tracking": True, "lane_change_probability": p}).unwrapped
-    changes, vehicle_seconds = 0, 0.0
-    for seed in range(episodes):
-        env.reset(seed=seed)
-        lanes = {id(v): v.lane_index for v in env._others}
-        while True:
-            _, _, term, trunc, _ = env.step(KEEP_LANE)
-            for v in env._others:
-                changes += v.lane_index != lanes[id(v)]
-                lanes[id(v)] = v.lane_index
-            vehicle_seconds += len(env._others) * env.world_spec.dt
-            if term or trunc:
-                break
-    return changes / (vehicle_seconds / 60.0)
+    return lane_changes_per_minute(env, range(episodes), KEEP_LANE)
 
 
 def main() -> None:

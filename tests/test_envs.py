@@ -13,7 +13,7 @@ from shapely.geometry import Polygon
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs
-from envs.vehicles import EgoVehicle, ParkedVehicle, RandomLaneChangeVehicle
+from envs.vehicles import EgoVehicle, ParkedVehicle, RandomLaneChangeVehicle, lane_changes_per_minute
 from sb3_irp.world import advance, features, goal_from_action, inflate_world, plan, reward
 from sb3_irp.world import layout as L
 
@@ -105,19 +105,8 @@ def test_traffic_lane_change_rate_grows_with_probability():
     rates = {}
     for p in (0.0, 0.5):
         env = make("irp-traffic-v0", perfect_tracking=True, lane_change_probability=p, traffic_count=5, duration=60.0)
-        changes, vehicle_s = 0, 0.0
-        for seed in range(3):
-            env.reset(seed=seed)
-            lanes = {id(v): v.lane_index for v in env._others}
-            for _ in range(200):
-                _, _, term, trunc, _ = env.step(np.array([0.0, 0.0, 0.0, -1.0]))  # the ego stops: traffic passes it
-                for v in env._others:
-                    changes += v.lane_index != lanes[id(v)]
-                    lanes[id(v)] = v.lane_index
-                vehicle_s += len(env._others) * env.world_spec.dt
-                if term or trunc:
-                    break
-        rates[p] = changes / (vehicle_s / 60.0)
+        # the ego stops: traffic passes it
+        rates[p] = lane_changes_per_minute(env, range(3), np.array([0.0, 0.0, 0.0, -1.0]), max_steps=200)
     assert rates[0.5] > rates[0.0] + 3.0, rates
     assert rates[0.5] > 5.0, rates
 
