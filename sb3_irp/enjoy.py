@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 import io
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError, register
@@ -98,20 +98,32 @@ def prepare_argv(argv: Sequence[str], prog: str) -> tuple[list[str], str, str]:
     return argv + extra, model_path, args.env
 
 
-def main(argv: Sequence[str] | None = None) -> None:
+def run_with_saved_model(argv: Sequence[str] | None, prog: str, runner: Callable[[], None]) -> None:
+    """Register, check and complete rl_zoo3's argv, then run ``runner`` (rl_zoo3's own command) on it.
+
+    Shared by ``enjoy`` and ``record_video``: one-line errors, one torch thread, and the model loaded
+    with ``buffer_size=1`` for the expected scenario.
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
-    with one_line_errors("sb3_irp.enjoy"):
+    with one_line_errors(prog):
         register(require_envs=False)
         zoo_argv, env_id = argv, None
         if not wants_help(argv):
-            zoo_argv, _, env_id = prepare_argv(argv, "sb3_irp.enjoy")
+            zoo_argv, _, env_id = prepare_argv(argv, prog)
         set_torch_threads(argv)
-        import rl_zoo3.enjoy
-
         from sb3_irp.zoo.algos import load_context
 
         with patched_argv(zoo_argv), load_context(expected_env=env_id, buffer_size=1):
-            rl_zoo3.enjoy.enjoy()
+            runner()
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    def enjoy() -> None:
+        import rl_zoo3.enjoy
+
+        rl_zoo3.enjoy.enjoy()
+
+    run_with_saved_model(argv, "sb3_irp.enjoy", enjoy)
 
 
 if __name__ == "__main__":

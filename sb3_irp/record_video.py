@@ -8,26 +8,17 @@ so it is run with ``runpy`` after registering. Writes an mp4 with SB3's ``VecVid
 from __future__ import annotations
 
 import runpy
-import sys
 from collections.abc import Sequence
 
-from sb3_irp.enjoy import prepare_argv
-from sb3_irp.zoo import register
-from sb3_irp.zoo.cli import one_line_errors, patched_argv, set_torch_threads, wants_help
+from sb3_irp.enjoy import run_with_saved_model
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    with one_line_errors("sb3_irp.record_video"):
-        register(require_envs=False)
-        zoo_argv, env_id = argv, None
-        if not wants_help(argv):
-            zoo_argv, _, env_id = prepare_argv(argv, "sb3_irp.record_video")
-        set_torch_threads(argv)
-        from sb3_irp.zoo.algos import load_context
-
-        with patched_argv(zoo_argv), load_context(expected_env=env_id, buffer_size=1):
-            runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=True)
+    run_with_saved_model(
+        argv,
+        "sb3_irp.record_video",
+        lambda: runpy.run_module("rl_zoo3.record_video", run_name="__main__", alter_sys=True),
+    )
 
 
 if __name__ == "__main__":
