@@ -1,6 +1,6 @@
 """Save one rendered frame of each scenario (after a few goal steps, so the planned path shows).
 
-    python scripts/render_scenarios.py -o results/scenario.png
+python scripts/render_scenarios.py -o results/scenario.png
 """
 
 from __future__ import annotations

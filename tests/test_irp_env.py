@@ -114,6 +114,71 @@ def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
         assert float(out.bootstrap[0]) == 0.0 and paid[-1] < -4.0  # the collision penalty was paid and predicted
 
 
+@pytest.mark.parametrize("seed,crash", [(0, False), (3, False), (1, True)])
+def test_irp_target_equals_rewards_paid_in_closed_loop(seed, crash):
+    """Perfect tracking, no noise, static obstacles: when the env is driven by the target actor itself
+    (``a_k = pi'(o_k)`` at every step, ``a_0`` included), the IRP target of ``(s_0, a_0)`` is the
+    discounted sum of the rewards the env pays plus ``gamma^H' Q'(s_H', pi'(s_H'))``: IRP predicts the
+    closed loop the env really runs, re-planning every ``dt``."""
+    config = CRASH if crash else {}
+    env = exact_env(**config)
+    spec = env.unwrapped.world_spec
+    h, gamma = 30, 0.97
+    model = IRP(
+        "MlpPolicy",
+        make_vec_env(exact_env, 1, env_kwargs=config),
+        prediction="irp",
+        gamma=gamma,
+        buffer_size=1,
+        compile_targets=False,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=seed,
+    )
+    if crash:  # pi' = "full speed along the lane centre" (a constant goal action) into the parked car ahead
+        last = model.actor_target.mu[-2]
+        with th.no_grad():
+            last.weight.zero_()
+            last.bias.copy_(th.tensor([-3.0, 0.0, 0.0, 3.0]))  # T ~ 1 s, v ~ 16.7 m/s
+
+    def pi(o) -> np.ndarray:
+        with th.no_grad():
+            return model.actor_target(th.as_tensor(o, dtype=th.float32)[None])[0].numpy()
+
+    obs, info = env.reset(seed=seed)
+    world0 = info["world"]
+    a0 = pi(obs)
+    paid, ended, action = [], False, a0
+    for _ in range(h):
+        obs, r, terminated, truncated, info = env.step(action)
+        paid.append(r)
+        if terminated:
+            ended = True
+            break
+        assert not truncated
+        action = pi(obs)
+    assert ended == crash
+
+    t = {key: th.as_tensor(world0[key])[None] for key in ("ego", "others", "mask", "road")}
+    obs0 = th.as_tensor(world_features(world0, spec), dtype=th.float32)[None]
+    samples = WorldReplayBufferSamples(
+        obs0, th.as_tensor(a0)[None], obs0, th.zeros(1, 1), th.tensor([[paid[0]]]), None,
+        t["ego"], t["others"], t["mask"], t["road"],
+    )  # fmt: skip
+    with th.no_grad():
+        out = TargetBuilder(spec, gamma, "irp", False, h)(samples, model.actor_target, model.critic_target)
+        rp = TargetBuilder(spec, gamma, "rp", False, h)(samples, model.actor_target, model.critic_target)
+    discounted = sum(gamma**i * r for i, r in enumerate(paid))
+    np.testing.assert_allclose(float(out.predicted_return[0]) + paid[0], discounted, atol=5e-5)
+    assert bool(out.ended_collision[0]) == ended
+    if not ended:
+        with th.no_grad():
+            o = th.as_tensor(obs)[None]
+            q = float(model.critic_target(o, model.actor_target(o))[0])
+        np.testing.assert_allclose(float(out.bootstrap[0]), gamma**h * q, atol=1e-5)
+    # and RP, which keeps a_0's plan, predicts a different trajectory than the closed loop ran
+    assert abs(float(rp.target[0, 0]) - float(out.target[0, 0])) > 1e-3
+
+
 def test_irp_learns_on_real_env_and_buffer_is_aligned():
     """A hundred steps of IRP+UP on scenario 1 with 2 envs: the stored worlds rebuild the observations."""
     env = make_vec_env("irp-obstacles-v0", n_envs=2, env_kwargs=dict(config={"uncertainty": True, "duration": 5.0}))

@@ -73,8 +73,9 @@ def make_samples(spec: WorldSpec, n: int, seed: int = 0, dtype=th.float64) -> Wo
     )
 
 
-def reference_target(samples, i, actor, critic, spec, gamma, prediction, uncertainty, h):
-    """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1)."""
+def reference_target(samples, i, actor, critic, spec, gamma, prediction, uncertainty, h, replan_steps=1):
+    """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
+    with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans)."""
     ego0 = samples.ego[i].numpy()
     others = samples.others[i].numpy()  # [K, H+1, 7]
     mask = samples.mask[i].numpy()
@@ -111,10 +112,14 @@ def reference_target(samples, i, actor, critic, spec, gamma, prediction, uncerta
     else:
         ego = advance(ego0, p0, np.float64(dt))
         egos.append(ego)
+        p, start, since = p0, ego0, 1  # the plan in force, where it was made, steps followed so far
         for k in range(1, h):
-            e_seen, o_seen = seen(ego, k)
-            a = pi(features(e_seen, o_seen, mask, road, spec))
-            ego = advance(ego, plan(ego, goal_from_action(a, ego, spec)), np.float64(dt))
+            if since == replan_steps:
+                e_seen, o_seen = seen(ego, k)
+                a = pi(features(e_seen, o_seen, mask, road, spec))
+                p, start, since = plan(ego, goal_from_action(a, ego, spec)), ego, 0
+            since += 1
+            ego = advance(start, p, np.float64(since * dt))
             egos.append(ego)
     y = r0
     for k in range(1, h):
@@ -128,17 +133,29 @@ def reference_target(samples, i, actor, critic, spec, gamma, prediction, uncerta
 
 
 @pytest.mark.parametrize(
-    "prediction,uncertainty,h",
-    [("rp", False, 30), ("irp", False, 30), ("irp", True, 30), ("rp", True, 20), ("irp", False, 1), ("irp", True, 2)],
+    "prediction,uncertainty,h,c",
+    [
+        ("rp", False, 30, 1),
+        ("irp", False, 30, 1),
+        ("irp", True, 30, 1),
+        ("rp", True, 20, 1),
+        ("irp", False, 1, 1),
+        ("irp", True, 2, 1),
+        ("irp", False, 30, 5),
+        ("irp", True, 30, 7),
+        ("irp", False, 20, 20),
+    ],
 )
-def test_batched_targets_match_reference(prediction, uncertainty, h):
+def test_batched_targets_match_reference(prediction, uncertainty, h, c):
     spec = WorldSpec(inflate_observation=uncertainty)
     actor, critic = make_nets(spec)
     samples = make_samples(spec, 48, seed=1)
-    builder = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, dtype=th.float64)
+    builder = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, dtype=th.float64, replan_steps=c)
     with th.no_grad():
         out = builder(samples, actor, critic)
-    ref = np.array([reference_target(samples, i, actor, critic, spec, GAMMA, prediction, uncertainty, h) for i in range(48)])
+    ref = np.array(
+        [reference_target(samples, i, actor, critic, spec, GAMMA, prediction, uncertainty, h, c) for i in range(48)]
+    )
     np.testing.assert_allclose(out.target[:, 0].numpy(), ref, rtol=1e-5, atol=1e-5)
     # the decomposition adds up, terminals are r_t
     total = samples.rewards[:, 0] + out.predicted_return + out.bootstrap
@@ -148,6 +165,27 @@ def test_batched_targets_match_reference(prediction, uncertainty, h):
     if h >= 20:
         # the batch exercises both branches of the termination mask
         assert 0 < int(out.ended_collision.sum()) < int(out.valid.sum())
+
+
+@pytest.mark.parametrize("uncertainty", [False, True])
+def test_irp_with_replan_period_of_the_horizon_is_rp(uncertainty):
+    """``replan_steps = H'``: the plan of ``a_t`` is followed for the whole horizon, which is RP's target."""
+    spec = WorldSpec(inflate_observation=uncertainty)
+    actor, critic = make_nets(spec, seed=3)
+    samples = make_samples(spec, 64, seed=4)
+    with th.no_grad():
+        rp = TargetBuilder(spec, GAMMA, "rp", uncertainty, 25, dtype=th.float64)(samples, actor, critic)
+        irp = TargetBuilder(spec, GAMMA, "irp", uncertainty, 25, dtype=th.float64, replan_steps=25)(samples, actor, critic)
+        irp1 = TargetBuilder(spec, GAMMA, "irp", uncertainty, 25, dtype=th.float64)(samples, actor, critic)
+    np.testing.assert_allclose(irp.target.numpy(), rp.target.numpy(), rtol=1e-9, atol=1e-9)
+    assert th.equal(irp.ended_collision, rp.ended_collision)
+    assert float((irp1.target - rp.target).abs().max()) > 1e-3  # re-planning every step is a different target
+
+
+@pytest.mark.parametrize("bad", [0, 31, 2.5, True])
+def test_bad_replan_steps(bad):
+    with pytest.raises(ValueError, match="replan_steps"):
+        TargetBuilder(WorldSpec(), GAMMA, "irp", False, 30, replan_steps=bad)
 
 
 def test_float32_targets_close_to_float64():

@@ -63,6 +63,10 @@ class IRP(DDPG):
     :param rollout_dtype: ``"float32"`` (default, exact) or ``"bfloat16"`` (the target actor's forwards
         in the IRP re-planning loop under bf16 autocast: ~1.5x faster IRP updates on CPUs with bf16
         matrix units, at ~1e-2 deviations of the predicted actions)
+    :param replan_period: IRP only: seconds between the target actor's re-plans inside the predicted
+        rollout; each plan (``a_t``'s first) is followed for this long. ``None`` (default) is the env's
+        ``dt``, the paper's IRP; ``horizon`` gives RP's target. A multiple of ``dt`` in ``[dt, horizon]``.
+        See ``docs/algorithm.md`` ("Re-planning period").
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -94,6 +98,7 @@ class IRP(DDPG):
         horizon: float = 3.0,
         compile_targets: bool = True,
         rollout_dtype: str = "float32",
+        replan_period: float | None = None,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -128,6 +133,9 @@ class IRP(DDPG):
         self.horizon = horizon
         self.compile_targets = compile_targets
         self.rollout_dtype = rollout_dtype
+        self.replan_period = replan_period
+        #: IRP re-planning period in policy steps (from ``replan_period``)
+        self.replan_steps: int = 1
         #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
         self.world_spec_dict: dict | None = None
         self.horizon_steps: int | None = None
@@ -161,6 +169,7 @@ class IRP(DDPG):
         if not isinstance(self.uncertainty, (bool, np.bool_)):
             raise ValueError(f"uncertainty must be a bool, got {self.uncertainty!r}")
         self.horizon_steps = horizon_steps_from_seconds(self.horizon, spec)
+        self.replan_steps = self._replan_steps(spec)
         if self.uncertainty and not spec.inflate_observation:
             raise ValueError(
                 "IRP(uncertainty=True) needs observations with Minkowski-inflated sizes: turn the env's `uncertainty` "
@@ -193,6 +202,22 @@ class IRP(DDPG):
         if self.optimize_memory_usage:
             raise ValueError("IRP does not support optimize_memory_usage=True (WorldReplayBuffer)")
 
+    def _replan_steps(self, spec: WorldSpec) -> int:
+        period = getattr(self, "replan_period", None)  # models saved before replan_period existed: None
+        if period is None:
+            return 1
+        if self.prediction != "irp":
+            raise ValueError(f"replan_period is an IRP option (prediction='irp'), got prediction={self.prediction!r}")
+        try:
+            steps = int(round(float(period) / spec.dt))
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"replan_period must be a number of seconds or None, got {period!r}") from e
+        if steps < 1 or abs(steps * spec.dt - float(period)) > 1e-6 * max(1.0, float(period)):
+            raise ValueError(f"replan_period={period} s must be a positive multiple of the env's dt={spec.dt} s")
+        if steps > self.horizon_steps:
+            raise ValueError(f"replan_period={period} s is longer than the horizon={self.horizon} s")
+        return steps
+
     def _setup_model(self) -> None:
         spec = self._resolve_world_spec(self.env)
         self._check_config(spec)
@@ -220,6 +245,7 @@ class IRP(DDPG):
             device=self.device,
             compile=bool(self.compile_targets),
             rollout_dtype=self.rollout_dtype,
+            replan_steps=self.replan_steps,
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:

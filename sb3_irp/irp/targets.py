@@ -7,6 +7,10 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
 * RP:  ``ego_k = advance(ego_0, plan(ego_0, goal(a_t, ego_0)), k dt)`` (the plan of ``a_t``, never re-planned).
 * IRP: ``ego_1`` as RP; ``ego_{k+1} = advance(ego_k, plan(ego_k, goal(pi'(o_k), ego_k)), dt)``, with
   ``o_k = f(ego_k, others_k)``: the target actor re-plans at every predicted step.
+* IRP with a re-planning period of ``c > 1`` steps (``replan_steps``): the plan made at step ``j``
+  (``a_t``'s at ``j = 0``, ``pi'(o_j)``'s at ``j = c, 2c, ...``) is followed for ``c`` steps,
+  ``ego_{k+1} = advance(ego_j, plan_j, (k + 1 - j) dt)`` for ``j <= k < j + c``. ``c = 1`` is the
+  paper's IRP; ``c = H'`` is RP. See ``docs/algorithm.md`` ("Re-planning period") for why.
 * ``R_k = g(s_k, s_{k+1})`` for ``k = 1 .. H'-1``, and::
 
       y = r_t + sum_{k=1}^{H'-1} gamma^k alive_k R_k + gamma^{H'} alive_{H'} Q'(o_{H'}, pi'(o_{H'}))
@@ -111,6 +115,8 @@ class TargetBuilder:
     :param rollout_dtype: ``"float32"`` (exact) or ``"bfloat16"``: the target actor's forwards inside
         the IRP re-planning loop run under bf16 autocast (~3x faster matmuls on CPUs with AMX/AVX512-BF16;
         actions differ by ~1e-2). The bootstrap ``Q'(o_H', pi'(o_H'))`` and RP stay float32.
+    :param replan_steps: IRP only: the target actor re-plans every ``replan_steps`` predicted steps
+        (``1``, the default, is the paper's IRP: every step); ``1 <= replan_steps <= horizon_steps``
     """
 
     def __init__(
@@ -124,6 +130,7 @@ class TargetBuilder:
         dtype: th.dtype = th.float32,
         compile: bool = False,
         rollout_dtype: str = "float32",
+        replan_steps: int = 1,
     ):
         if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
@@ -134,6 +141,13 @@ class TargetBuilder:
         self.prediction = prediction
         self.uncertainty = bool(uncertainty)
         self.horizon_steps = int(horizon_steps)
+        if (
+            not isinstance(replan_steps, (int, np.integer))
+            or isinstance(replan_steps, bool)
+            or not (1 <= int(replan_steps) <= self.horizon_steps)
+        ):
+            raise ValueError(f"replan_steps must be an int in [1, horizon_steps={self.horizon_steps}], got {replan_steps!r}")
+        self.replan_steps = int(replan_steps)
         self.device = th.device(device)
         self.dtype = dtype
         h = self.horizon_steps
@@ -151,7 +165,14 @@ class TargetBuilder:
         if rollout_dtype not in ROLLOUT_DTYPES:
             raise ValueError(f"rollout_dtype must be one of {ROLLOUT_DTYPES}, got {rollout_dtype!r}")
         self.rollout_dtype = rollout_dtype
-        self._eager = {"prologue": self._prologue, "step": self._irp_step, "epilogue": self._epilogue}
+        # offsets (k + 1 - j) dt along the plan made at step j, as 0-d tensors (no recompilation per value)
+        self._taus = [th.tensor((i + 1) * spec.dt, dtype=dtype, device=self.device) for i in range(self.replan_steps)]
+        self._eager = {
+            "prologue": self._prologue,
+            "step": self._irp_step,
+            "hold": self._hold_world,
+            "epilogue": self._epilogue,
+        }
         self._compiled = dict(self._eager)
         if self.compile:
             self._compiled = {name: _CompiledOrEager(name, fn) for name, fn in self._eager.items()}
@@ -192,10 +213,10 @@ class TargetBuilder:
         ego1 = advance(ego0, plan0, dt)
         seen0 = self._inflate_ego(ego0, self.ego_cov[0]) if self.uncertainty else ego0
         seen1 = self._inflate_ego(ego1, self.ego_cov[1]) if self.uncertainty else ego1
-        return others, ego1, seen0, seen1, features(seen1, others[:, 1], mask, road, spec)
+        return others, plan0, ego1, seen0, seen1, features(seen1, others[:, 1], mask, road, spec)
 
     def _irp_step(self, actor, ego, obs, others_next, mask, road, cov_next):
-        """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: ``ego_{k+1}``, its seen version and ``o_{k+1}``."""
+        """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: the new plan, ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
         obs = obs.to(next(actor.parameters()).dtype)
         if self.rollout_dtype == "bfloat16":
             with th.autocast(device_type=obs.device.type, dtype=th.bfloat16):
@@ -206,10 +227,14 @@ class TargetBuilder:
 
     def _irp_world(self, ego, action, others_next, mask, road, cov_next):
         """The world-model part of a re-planning step (goal, plan, advance, inflate, ``f``)."""
-        spec = self.spec
-        ego_next = advance(ego, plan(ego, goal_from_action(action, ego, spec)), spec.dt)
+        p = plan(ego, goal_from_action(action, ego, self.spec))
+        return (p, *self._hold_world(ego, p, self._taus[0], others_next, mask, road, cov_next))
+
+    def _hold_world(self, ego_j, p, tau, others_next, mask, road, cov_next):
+        """Follow plan ``p`` made at ``ego_j`` for ``tau`` seconds: ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
+        ego_next = advance(ego_j, p, tau)
         seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
-        return ego_next, seen, features(seen, others_next, mask, road, spec)
+        return ego_next, seen, features(seen, others_next, mask, road, self.spec)
 
     def _epilogue(self, actor, critic, obs_h, egos, others, mask, road, r0, done):
         """Bootstrap value, predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, terminals."""
@@ -253,11 +278,17 @@ class TargetBuilder:
         if self.prediction == "rp":
             others, egos, obs_h = fn["prologue"](ego0, action0, others, mask, road)
         else:
-            others, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
+            others, p, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
             seen_list = [seen0, seen]
+            c, ego_j = self.replan_steps, ego0  # the plan in force, p, was made at ego_j (step j)
             for k in range(1, h):
                 cov = self._ego_cov_steps[k + 1]
-                ego, seen, obs = fn["step"](actor_target, ego, obs, others[:, k + 1], mask, road, cov)
+                if k % c == 0:  # re-plan with pi'(o_k)
+                    p, ego_next, seen, obs = fn["step"](actor_target, ego, obs, others[:, k + 1], mask, road, cov)
+                    ego_j = ego
+                else:  # keep following the plan made at step j = c * (k // c)
+                    ego_next, seen, obs = fn["hold"](ego_j, p, self._taus[k % c], others[:, k + 1], mask, road, cov)
+                ego = ego_next
                 seen_list.append(seen)
             egos, obs_h = th.stack(seen_list, dim=1), obs  # [B, H'+1, 9]
         r0 = samples.rewards[:, 0].to(dtype)
