@@ -3,6 +3,7 @@
     python scripts/bench_update.py                       # [400, 300], batch 256, 30-step horizon
     python scripts/bench_update.py --net-arch 256 256 --steps 100 --rounds 5
     python scripts/bench_update.py --profile             # where the time of one IRP target goes
+    python scripts/bench_update.py --replan 5            # also irp/irp_up re-planning every 5 steps
 
 The buffer holds random but plausible worlds (``sb3_irp.irp.fake.random_worlds``, K=5, H=30): the
 cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
@@ -48,9 +49,13 @@ def build(args):
     variants = {"ddpg": None, "rp": ("rp", False), "irp": ("irp", False), "irp_up": ("irp", True)}
     if args.bf16:
         variants["irp_up_bf16"] = ("irp", True)
+    for c in args.replan or []:
+        variants[f"irp_c{c}"] = ("irp", False)
+        variants[f"irp_up_c{c}"] = ("irp", True)
     models = {}
     for name, cfg in variants.items():
-        if args.only and name not in args.only and name != "ddpg" and not (name.endswith("_bf16") and args.bf16):
+        extra = name.endswith("_bf16") or "_c" in name
+        if args.only and name not in args.only and name != "ddpg" and not extra:
             continue
         up = bool(cfg and cfg[1])
         spec = WorldSpec(inflate_observation=up)
@@ -72,6 +77,7 @@ def build(args):
                 horizon=args.horizon * spec.dt,
                 compile_targets=not args.eager,
                 rollout_dtype="bfloat16" if name.endswith("_bf16") else "float32",
+                replan_period=int(name.split("_c")[1]) * spec.dt if "_c" in name else None,
                 **kwargs,
             )
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
@@ -141,6 +147,9 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the world-model parts of the targets")
     parser.add_argument("--bf16", action="store_true", help="also time irp_up with rollout_dtype='bfloat16'")
+    parser.add_argument(
+        "--replan", type=int, nargs="*", default=None, help="also time irp/irp_up with these re-planning periods (steps)"
+    )
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 

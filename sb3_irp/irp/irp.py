@@ -67,6 +67,11 @@ class IRP(DDPG):
         rollout; each plan (``a_t``'s first) is followed for this long. ``None`` (default) is the env's
         ``dt``, the paper's IRP; ``horizon`` gives RP's target. A multiple of ``dt`` in ``[dt, horizon]``.
         See ``docs/algorithm.md`` ("Re-planning period").
+    :param action_contrast: ``0`` (default, the paper's critic update) or ``> 0``: each sampled state
+        also gets the target of the online actor's action ``pi(s_t)``, rolled out with the same
+        predictions, and the critic regresses both points plus, with this weight, their difference
+        ``Q(s, a) - Q(s, pi(s))`` onto ``y(s, a) - y(s, pi(s))`` (the value of the state cancels). See
+        ``docs/algorithm.md`` ("Action contrast"). Doubles the cost of the targets.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -99,6 +104,7 @@ class IRP(DDPG):
         compile_targets: bool = True,
         rollout_dtype: str = "float32",
         replan_period: float | None = None,
+        action_contrast: float = 0.0,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -134,6 +140,7 @@ class IRP(DDPG):
         self.compile_targets = compile_targets
         self.rollout_dtype = rollout_dtype
         self.replan_period = replan_period
+        self.action_contrast = action_contrast
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
         #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
@@ -219,6 +226,9 @@ class IRP(DDPG):
         return steps
 
     def _setup_model(self) -> None:
+        c = getattr(self, "action_contrast", 0.0)
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not np.isfinite(c) or c < 0:
+            raise ValueError(f"action_contrast must be a finite number >= 0, got {c!r}")
         spec = self._resolve_world_spec(self.env)
         self._check_config(spec)
         self._world_spec = spec
@@ -349,12 +359,32 @@ class IRP(DDPG):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
 
+            contrast = float(getattr(self, "action_contrast", 0.0))
             with th.no_grad():
-                out = self._target_builder(replay_data, self.actor_target, self.critic_target)
+                if contrast > 0:
+                    # the same states with the online actor's actions, rolled out in the same batch call
+                    pi_actions = self.actor(replay_data.observations)
+                    paired = replay_data._replace(
+                        **{
+                            f: th.cat([x, pi_actions if f == "actions" else x], dim=0)
+                            for f, x in replay_data._asdict().items()
+                            if isinstance(x, th.Tensor)
+                        }
+                    )
+                    out_pair = self._target_builder(paired, self.actor_target, self.critic_target)
+                    out = type(out_pair)(*(x[:batch_size] for x in out_pair))
+                    target_pi = out_pair.target[batch_size:]
+                else:
+                    out = self._target_builder(replay_data, self.actor_target, self.critic_target)
                 target_q_values = out.target
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+            if contrast > 0:
+                pi_q_values = self.critic(replay_data.observations, pi_actions)
+                for q_a, q_pi in zip(current_q_values, pi_q_values):
+                    critic_loss = critic_loss + F.mse_loss(q_pi, target_pi)
+                    critic_loss = critic_loss + contrast * F.mse_loss(q_a - q_pi, target_q_values - target_pi)
             assert isinstance(critic_loss, th.Tensor)
             critic_losses.append(critic_loss.item())
 
