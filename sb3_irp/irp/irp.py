@@ -72,6 +72,9 @@ class IRP(DDPG):
         predictions, and the critic regresses both points plus, with this weight, their difference
         ``Q(s, a) - Q(s, pi(s))`` onto ``y(s, a) - y(s, pi(s))`` (the value of the state cancels). See
         ``docs/algorithm.md`` ("Action contrast"). Doubles the cost of the targets.
+    :param pre_tanh_penalty: ``0`` (default, SB3's actor loss) or ``> 0``: adds
+        ``pre_tanh_penalty * mean(u^2)`` to the actor loss, ``u`` the actor's output before its tanh,
+        which keeps the policy off the flat ends of the tanh where its gradient vanishes.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -105,6 +108,8 @@ class IRP(DDPG):
         rollout_dtype: str = "float32",
         replan_period: float | None = None,
         action_contrast: float = 0.0,
+        pre_tanh_penalty: float = 0.0,
+        rp_mix: float = 0.0,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -141,6 +146,8 @@ class IRP(DDPG):
         self.rollout_dtype = rollout_dtype
         self.replan_period = replan_period
         self.action_contrast = action_contrast
+        self.pre_tanh_penalty = pre_tanh_penalty
+        self.rp_mix = rp_mix
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
         #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
@@ -226,9 +233,10 @@ class IRP(DDPG):
         return steps
 
     def _setup_model(self) -> None:
-        c = getattr(self, "action_contrast", 0.0)
-        if isinstance(c, bool) or not isinstance(c, (int, float)) or not np.isfinite(c) or c < 0:
-            raise ValueError(f"action_contrast must be a finite number >= 0, got {c!r}")
+        for name in ("action_contrast", "pre_tanh_penalty"):
+            c = getattr(self, name, 0.0)
+            if isinstance(c, bool) or not isinstance(c, (int, float)) or not np.isfinite(c) or c < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {c!r}")
         spec = self._resolve_world_spec(self.env)
         self._check_config(spec)
         self._world_spec = spec
@@ -276,7 +284,7 @@ class IRP(DDPG):
         return self._world_spec
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_world_spec", "_target_builder"]
+        return [*super()._excluded_save_params(), "_world_spec", "_target_builder", "_rp_builder"]
 
     # ------------------------------------------------------------------ world bookkeeping
     def _world_from_infos(self, infos: list[dict[str, Any]], where: str) -> dict[str, np.ndarray]:
@@ -377,6 +385,20 @@ class IRP(DDPG):
                 else:
                     out = self._target_builder(replay_data, self.actor_target, self.critic_target)
                 target_q_values = out.target
+                mix = float(getattr(self, "rp_mix", 0.0))
+                if mix > 0:
+                    if getattr(self, "_rp_builder", None) is None:
+                        self._rp_builder = TargetBuilder(
+                            self._world_spec,
+                            self.gamma,
+                            "rp",
+                            bool(self.uncertainty),
+                            self.horizon_steps,
+                            device=self.device,
+                            compile=bool(self.compile_targets),
+                        )
+                    rp_out = self._rp_builder(replay_data, self.actor_target, self.critic_target)
+                    target_q_values = (1 - mix) * target_q_values + mix * rp_out.target
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
@@ -393,7 +415,16 @@ class IRP(DDPG):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:
-                actor_loss = -self.critic.q1_forward(replay_data.observations, self.actor(replay_data.observations)).mean()
+                penalty = float(getattr(self, "pre_tanh_penalty", 0.0))
+                if penalty > 0:
+                    features = self.actor.extract_features(replay_data.observations, self.actor.features_extractor)
+                    pre_tanh = self.actor.mu[:-1](features)  # SB3's actor: mu = [..., Linear, Tanh]
+                    actions = th.tanh(pre_tanh)
+                else:
+                    actions = self.actor(replay_data.observations)
+                actor_loss = -self.critic.q1_forward(replay_data.observations, actions).mean()
+                if penalty > 0:
+                    actor_loss = actor_loss + penalty * pre_tanh.pow(2).mean()
                 actor_losses.append(actor_loss.item())
 
                 self.actor.optimizer.zero_grad()
