@@ -71,9 +71,6 @@ def main() -> int:
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--noise", type=float, default=0.3, help="std of the Gaussian exploration noise")
     parser.add_argument("--horizon", type=float, default=3.0)
-    parser.add_argument("--pre-tanh-penalty", type=float, default=0.0, help="IRP pre_tanh_penalty")
-    parser.add_argument("--rp-mix", type=float, default=0.0)
-    parser.add_argument("--contrast", type=float, default=0.0, help="IRP action_contrast weight")
     parser.add_argument("--replan-period", type=float, default=None, help="IRP: seconds between re-plans (default dt)")
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
     parser.add_argument("--save", default=None, help="save the trained model here")
@@ -91,9 +88,6 @@ def main() -> int:
         uncertainty=args.uncertainty,
         horizon=args.horizon,
         replan_period=args.replan_period,
-        action_contrast=args.contrast,
-        rp_mix=args.rp_mix,
-        pre_tanh_penalty=args.pre_tanh_penalty,
         learning_rate=args.lr,
         buffer_size=args.steps,
         learning_starts=1000,

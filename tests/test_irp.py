@@ -73,9 +73,6 @@ def test_bad_inputs():
         small_model(prediction="rp", replan_period=0.2)
     with pytest.raises(ValueError, match="number of seconds"):
         small_model(replan_period="fast")
-    for bad in (-1.0, float("nan"), True, "1"):
-        with pytest.raises(ValueError, match="action_contrast"):
-            small_model(action_contrast=bad)
     with pytest.raises(ValueError, match="exposing `world_spec`"):
         IRP("MlpPolicy", DummyVecEnv([NoWorldEnv]))
     with pytest.raises(ValueError, match="Minkowski-inflated"):
@@ -126,30 +123,6 @@ def test_learn_logs_target_diagnostics(prediction, uncertainty):
         assert key in values and np.isfinite(values[key]), key
     assert 0.0 <= values["train/predicted_collision_frac"] <= 1.0
     assert model._n_updates > 50
-
-
-def test_action_contrast_rolls_out_the_online_actions_of_the_same_states():
-    """action_contrast > 0: one target call on [a_t; pi(s_t)] for the sampled states, and a finite loss."""
-    model = small_model(venv(spec_small(), max_steps=20), replan_period=0.2, action_contrast=2.0)
-    model.set_logger(configure(None, []))
-    model.learn(60)
-    calls = []
-    builder = model._target_builder
-
-    def spy(samples, actor, critic):
-        calls.append(samples)
-        return builder(samples, actor, critic)
-
-    model._target_builder = spy
-    model.train(gradient_steps=1, batch_size=16)
-    (samples,) = calls
-    assert samples.actions.shape == (32, 4) and th.equal(samples.ego[:16], samples.ego[16:])
-    with th.no_grad():
-        pi = model.actor(samples.observations[16:])
-    # pi(s) before the update's actor step; the actor moved by one step of lr 1e-3 since: close, not equal
-    assert float((samples.actions[16:] - pi).abs().max()) < 0.05
-    assert not th.equal(samples.actions[:16], samples.actions[16:])
-    assert np.isfinite(model.logger.name_to_value["train/critic_loss"])
 
 
 def test_learn_with_compiled_targets():
@@ -274,10 +247,10 @@ def test_save_load_round_trip(tmp_path):
     obs = env.reset()
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
-    irp = small_model(env, uncertainty=True, horizon=0.8, replan_period=0.4, action_contrast=3.0)
+    irp = small_model(env, uncertainty=True, horizon=0.8, replan_period=0.4)
     irp.save(tmp_path / "irp.zip")
     loaded_irp = IRP.load(tmp_path / "irp.zip")
-    assert (loaded_irp.replan_period, loaded_irp.replan_steps, loaded_irp.action_contrast) == (0.4, 4, 3.0)
+    assert (loaded_irp.replan_period, loaded_irp.replan_steps) == (0.4, 4)
     assert loaded_irp._target_builder.replan_steps == 4
 
     small = IRP.load(path, buffer_size=1)

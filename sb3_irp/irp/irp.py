@@ -67,14 +67,6 @@ class IRP(DDPG):
         rollout; each plan (``a_t``'s first) is followed for this long. ``None`` (default) is the env's
         ``dt``, the paper's IRP; ``horizon`` gives RP's target. A multiple of ``dt`` in ``[dt, horizon]``.
         See ``docs/algorithm.md`` ("Re-planning period").
-    :param action_contrast: ``0`` (default, the paper's critic update) or ``> 0``: each sampled state
-        also gets the target of the online actor's action ``pi(s_t)``, rolled out with the same
-        predictions, and the critic regresses both points plus, with this weight, their difference
-        ``Q(s, a) - Q(s, pi(s))`` onto ``y(s, a) - y(s, pi(s))`` (the value of the state cancels). See
-        ``docs/algorithm.md`` ("Action contrast"). Doubles the cost of the targets.
-    :param pre_tanh_penalty: ``0`` (default, SB3's actor loss) or ``> 0``: adds
-        ``pre_tanh_penalty * mean(u^2)`` to the actor loss, ``u`` the actor's output before its tanh,
-        which keeps the policy off the flat ends of the tanh where its gradient vanishes.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -107,9 +99,6 @@ class IRP(DDPG):
         compile_targets: bool = True,
         rollout_dtype: str = "float32",
         replan_period: float | None = None,
-        action_contrast: float = 0.0,
-        pre_tanh_penalty: float = 0.0,
-        rp_mix: float = 0.0,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -145,9 +134,6 @@ class IRP(DDPG):
         self.compile_targets = compile_targets
         self.rollout_dtype = rollout_dtype
         self.replan_period = replan_period
-        self.action_contrast = action_contrast
-        self.pre_tanh_penalty = pre_tanh_penalty
-        self.rp_mix = rp_mix
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
         #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
@@ -233,10 +219,6 @@ class IRP(DDPG):
         return steps
 
     def _setup_model(self) -> None:
-        for name in ("action_contrast", "pre_tanh_penalty"):
-            c = getattr(self, name, 0.0)
-            if isinstance(c, bool) or not isinstance(c, (int, float)) or not np.isfinite(c) or c < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {c!r}")
         spec = self._resolve_world_spec(self.env)
         self._check_config(spec)
         self._world_spec = spec
@@ -284,7 +266,7 @@ class IRP(DDPG):
         return self._world_spec
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_world_spec", "_target_builder", "_rp_builder"]
+        return [*super()._excluded_save_params(), "_world_spec", "_target_builder"]
 
     # ------------------------------------------------------------------ world bookkeeping
     def _world_from_infos(self, infos: list[dict[str, Any]], where: str) -> dict[str, np.ndarray]:
@@ -367,46 +349,12 @@ class IRP(DDPG):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
 
-            contrast = float(getattr(self, "action_contrast", 0.0))
             with th.no_grad():
-                if contrast > 0:
-                    # the same states with the online actor's actions, rolled out in the same batch call
-                    pi_actions = self.actor(replay_data.observations)
-                    paired = replay_data._replace(
-                        **{
-                            f: th.cat([x, pi_actions if f == "actions" else x], dim=0)
-                            for f, x in replay_data._asdict().items()
-                            if isinstance(x, th.Tensor)
-                        }
-                    )
-                    out_pair = self._target_builder(paired, self.actor_target, self.critic_target)
-                    out = type(out_pair)(*(x[:batch_size] for x in out_pair))
-                    target_pi = out_pair.target[batch_size:]
-                else:
-                    out = self._target_builder(replay_data, self.actor_target, self.critic_target)
+                out = self._target_builder(replay_data, self.actor_target, self.critic_target)
                 target_q_values = out.target
-                mix = float(getattr(self, "rp_mix", 0.0))
-                if mix > 0:
-                    if getattr(self, "_rp_builder", None) is None:
-                        self._rp_builder = TargetBuilder(
-                            self._world_spec,
-                            self.gamma,
-                            "rp",
-                            bool(self.uncertainty),
-                            self.horizon_steps,
-                            device=self.device,
-                            compile=bool(self.compile_targets),
-                        )
-                    rp_out = self._rp_builder(replay_data, self.actor_target, self.critic_target)
-                    target_q_values = (1 - mix) * target_q_values + mix * rp_out.target
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
-            if contrast > 0:
-                pi_q_values = self.critic(replay_data.observations, pi_actions)
-                for q_a, q_pi in zip(current_q_values, pi_q_values):
-                    critic_loss = critic_loss + F.mse_loss(q_pi, target_pi)
-                    critic_loss = critic_loss + contrast * F.mse_loss(q_a - q_pi, target_q_values - target_pi)
             assert isinstance(critic_loss, th.Tensor)
             critic_losses.append(critic_loss.item())
 
@@ -415,16 +363,7 @@ class IRP(DDPG):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:
-                penalty = float(getattr(self, "pre_tanh_penalty", 0.0))
-                if penalty > 0:
-                    features = self.actor.extract_features(replay_data.observations, self.actor.features_extractor)
-                    pre_tanh = self.actor.mu[:-1](features)  # SB3's actor: mu = [..., Linear, Tanh]
-                    actions = th.tanh(pre_tanh)
-                else:
-                    actions = self.actor(replay_data.observations)
-                actor_loss = -self.critic.q1_forward(replay_data.observations, actions).mean()
-                if penalty > 0:
-                    actor_loss = actor_loss + penalty * pre_tanh.pow(2).mean()
+                actor_loss = -self.critic.q1_forward(replay_data.observations, self.actor(replay_data.observations)).mean()
                 actor_losses.append(actor_loss.item())
 
                 self.actor.optimizer.zero_grad()
