@@ -3,16 +3,11 @@
     python scripts/check_learning.py                       # IRP, 40k steps (~10 min on 1 busy CPU thread)
     python scripts/check_learning.py --prediction rp       # RP, 40k steps (~4 min)
 
-Measured on this project's CPU (seed 0, 20 evaluation episodes, defaults unless noted; the untrained
-policy drives into the first obstacle: success 0, collision 1):
-
-* ``--prediction rp``: success 0.25, collision 0.50, off-road 0.15 after 40k steps: passes.
-* IRP: success 0 after 40k, after 100k, and after 60k with ``--lr 3e-4 --noise 0.5``; 0 after 15k/30k
-  with [256, 256] nets. The learned critic is nearly flat in the action (Q(d_target = -4, 0, +4 m)
-  within 0.1-0.4 of each other in front of an obstacle) and the actor saturates to a lateral goal
-  alternating between +-5 m every step: in the IRP target, a_t acts only through the first 0.1 s of
-  motion before pi' re-plans, so while pi' still drives into the obstacle every action's target
-  contains the crash. RP follows a_t's plan for the whole 3 s, which is why it learns first.
+Measured on this project's CPU (20 evaluation episodes, defaults; the untrained policy drives into
+the first obstacle on every seed: success 0, collision 1), at 30k steps over seeds 0-3: RP success
+0.25 / 0 / 0 / 0, IRP 0 (40k) / 0.05 / 0.10 / 0. Neither passes reliably at this budget; single-seed
+outcomes are chaotic. Details and diagnostics: ``docs/algorithm.md`` ("Learning check"), logs in
+``results/scenario1/learning_check/``.
 
 Prints the success/collision/off-road rates of the deterministic policy over ``--episodes`` evaluation
 episodes before and after training (same seeds) and exits 1 if training did not improve the success

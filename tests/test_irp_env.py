@@ -217,11 +217,13 @@ SLOW = pytest.mark.skipif(not os.environ.get("SB3_IRP_SLOW"), reason="learning c
 @pytest.mark.slow
 @SLOW
 def test_rp_beats_untrained_policy_on_scenario_1():
-    _check_learning("--prediction", "rp")  # measured: success 0.25 vs 0 after 40k steps (~4 min)
+    _check_learning("--prediction", "rp")  # measured: success 0.25 vs 0 after 40k steps at seed 0 (~4 min); 0 at seeds 1-3
 
 
 @pytest.mark.slow
 @SLOW
-@pytest.mark.xfail(reason="measured: IRP reached success 0 after 40k-100k steps (see scripts/check_learning.py)", strict=False)
+@pytest.mark.xfail(
+    reason="measured at seed 0: IRP success 0 after 40k-100k steps; 0.05/0.10/0 at seeds 1-3 (docs/algorithm.md)", strict=False
+)
 def test_irp_beats_untrained_policy_on_scenario_1():
     _check_learning("--prediction", "irp")
