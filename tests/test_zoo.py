@@ -245,7 +245,17 @@ def test_ctrl_c_saves_the_model(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     cmd = [sys.executable, "-m", "sb3_irp.train", "--algo", "ddpg", "--env", ENV, "-n", "1000000", "--seed", "0",
            "--eval-freq", "-1", "-params", "learning_starts:50", "batch_size:16"]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # a shell's background job inherits SIGINT ignored, and Python then installs no KeyboardInterrupt
+    # handler: give the child the default disposition so the test means the same in any shell
+    proc = subprocess.Popen(
+        cmd,
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     lines = []
     try:
         deadline = time.time() + 120
