@@ -33,7 +33,7 @@ around the lane centre, against 0.04 m with the default. Accelerations are never
 from the bicycle's instantaneous accelerations would feed tracking transients back into the plan.
 Perfect-tracking mode re-plans from the previous plan's state at
 ``dt`` (which *is* the true state): re-planning from a measured state would lose ``d_ddot``
-(``/work/shared/DESIGN.md``). The goal is anchored at the same start state, so an action means the
+(the design notes on re-planning). The goal is anchored at the same start state, so an action means the
 same manoeuvre relative to where the plan starts.
 
 **Collisions** are those of the world model (oriented boxes at policy steps, as the learner sees

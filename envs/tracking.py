@@ -38,7 +38,7 @@ recovery from a 1 m offset at 25 m/s to a crawl (0.36 m left after 3 s, against 
 The feedforward of "now" is the acceleration between the plan speeds of the next two steps, i.e. the
 plan's acceleration at ``~t + dt``, not at ``t``: a tracker that re-plans from the measured state and
 reads the plan at ``tau = 0`` replays the input the state was measured with (the speed freezes, see
-``/work/shared/DESIGN.md``). With a perfect model and zero initial error the feedforward alone
+the design notes on re-planning). With a perfect model and zero initial error the feedforward alone
 reproduces the plan at the sample times (1e-8 m on a lane change).
 
 **Feedback (LTV LQR = unconstrained linear MPC).** The model is linearised about the reference,
