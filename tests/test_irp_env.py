@@ -34,6 +34,16 @@ def exact_env(**config):
     return gym.make("irp-obstacles-v0", config={**EXACT, **config})
 
 
+def one_transition(world0, a0, r0: float, spec) -> WorldReplayBufferSamples:
+    """A batch of one non-terminal transition ``(s_0, a_0, r_0)`` from the env's world at ``t = 0``."""
+    t = {key: th.as_tensor(world0[key])[None] for key in ("ego", "others", "mask", "road")}
+    obs0 = th.as_tensor(world_features(world0, spec), dtype=th.float32)[None]
+    return WorldReplayBufferSamples(
+        obs0, th.as_tensor(a0)[None], obs0, th.zeros(1, 1), th.tensor([[r0]]), None,
+        t["ego"], t["others"], t["mask"], t["road"],
+    )  # fmt: skip
+
+
 CRASH = {
     "obstacle_s_range": [16.5, 17.5],
     "obstacle_lateral_deviation": 0.0,
@@ -82,20 +92,7 @@ def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
         buffer_size=1,
         compile_targets=False,
     )
-    t = {key: th.as_tensor(world0[key])[None] for key in ("ego", "others", "mask", "road")}
-    obs0 = th.as_tensor(world_features(world0, spec), dtype=th.float32)[None]
-    samples = WorldReplayBufferSamples(
-        obs0,
-        th.as_tensor(a0)[None],
-        obs0,
-        th.zeros(1, 1),
-        th.tensor([[paid[0]]]),
-        None,
-        t["ego"],
-        t["others"],
-        t["mask"],
-        t["road"],
-    )
+    samples = one_transition(world0, a0, paid[0], spec)
     builder = TargetBuilder(spec, gamma, "rp", False, h)
     with th.no_grad():
         out = builder(samples, model.actor_target, model.critic_target)
@@ -158,12 +155,7 @@ def test_irp_target_equals_rewards_paid_in_closed_loop(seed, crash):
         action = pi(obs)
     assert ended == crash
 
-    t = {key: th.as_tensor(world0[key])[None] for key in ("ego", "others", "mask", "road")}
-    obs0 = th.as_tensor(world_features(world0, spec), dtype=th.float32)[None]
-    samples = WorldReplayBufferSamples(
-        obs0, th.as_tensor(a0)[None], obs0, th.zeros(1, 1), th.tensor([[paid[0]]]), None,
-        t["ego"], t["others"], t["mask"], t["road"],
-    )  # fmt: skip
+    samples = one_transition(world0, a0, paid[0], spec)
     with th.no_grad():
         out = TargetBuilder(spec, gamma, "irp", False, h)(samples, model.actor_target, model.critic_target)
         rp = TargetBuilder(spec, gamma, "rp", False, h)(samples, model.actor_target, model.critic_target)
