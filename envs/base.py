@@ -589,6 +589,8 @@ class IRPEnv(AbstractEnv):
                 is_success=bool(success),
                 is_collision=collided,
                 is_offroad=offroad,
+                is_timeout=bool(truncated and not reached),
+                final_d=float(self._true_ego[EGO_D]),
                 avg_reward_per_step=self._episode_return / self._episode_steps,
             )
         if self.render_mode == "human":

@@ -135,6 +135,7 @@ def run_episode(model: Any, env: Any, seed: int, deterministic: bool, frames: li
         "is_success": bool(info.get("is_success", False)),
         "is_collision": bool(info.get("is_collision", False)),
         "is_offroad": bool(info.get("is_offroad", False)),
+        "is_timeout": bool(info.get("is_timeout", False)),
         "avg_reward_per_step": values["avg_reward_per_step"],
     }
 
@@ -149,6 +150,7 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "success_rate": mean("is_success"),
         "collision_rate": mean("is_collision"),
         "offroad_rate": mean("is_offroad"),
+        "timeout_rate": mean("is_timeout"),
         "avg_reward_per_step": mean("avg_reward_per_step"),
         "mean_return": mean("return"),
         "mean_length": mean("length"),
@@ -234,7 +236,8 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
     print(
         f"{algo} on {env_id}: {summary['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
         f"success {100 * summary['success_rate']:.1f}%, collision {100 * summary['collision_rate']:.1f}%, "
-        f"off-road {100 * summary['offroad_rate']:.1f}%, reward/step {summary['avg_reward_per_step']:.4f}"
+        f"off-road {100 * summary['offroad_rate']:.1f}%, timeout {100 * summary['timeout_rate']:.1f}%, "
+        f"reward/step {summary['avg_reward_per_step']:.4f}"
     )
     print(f"results: {output}")
     if args.gif and frames:

@@ -24,7 +24,7 @@ import time
 import numpy as np
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp import IRP
@@ -34,7 +34,7 @@ def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) ->
     import gymnasium as gym
 
     env = gym.make(env_id, config=config)
-    stats = {"is_success": 0, "is_collision": 0, "is_offroad": 0}
+    stats = {"is_success": 0, "is_collision": 0, "is_offroad": 0, "is_timeout": 0, "off_lane_at_goal": 0}
     returns = []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
@@ -44,12 +44,32 @@ def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) ->
             obs, r, terminated, truncated, info = env.step(action)
             ret += r
             done = terminated or truncated
-        for key in stats:
+        for key in ("is_success", "is_collision", "is_offroad", "is_timeout"):
             stats[key] += bool(info.get(key, False))
+        # reached the goal, but more than the success tolerance (1.5 m) off the lane centre
+        stats["off_lane_at_goal"] += bool(truncated and not info.get("is_timeout") and not info.get("is_success"))
         returns.append(ret)
     out = {k: v / episodes for k, v in stats.items()}
     out["return"] = float(np.mean(returns))
     return out
+
+
+def exploration_noise(kind: str, std: float, tau: float, dt: float) -> ActionNoise:
+    """Exploration noise in the normalized action space ``[-1, 1]^4``.
+
+    ``normal``: i.i.d. ``N(0, std^2)`` per policy step. ``ou``: Ornstein-Uhlenbeck
+    ``x' = x - (dt / tau) x + sigma sqrt(dt) N(0, 1)`` (SB3's discretization, ``theta = 1 / tau``),
+    with ``sigma`` chosen so that the stationary std is ``std``: a goal offset held for about
+    ``tau`` seconds, which a planner that re-plans every ``dt`` actually drives, whereas i.i.d.
+    offsets average out within a few re-plans.
+    """
+    if kind == "normal":
+        return NormalActionNoise(np.zeros(4), std * np.ones(4))
+    a = dt / tau
+    if not 0.0 < a < 1.0:
+        raise ValueError(f"--noise-tau must exceed the policy step {dt} s, got {tau}")
+    sigma = std * np.sqrt((2.0 * a - a * a) / dt)
+    return OrnsteinUhlenbeckActionNoise(np.zeros(4), sigma * np.ones(4), theta=1.0 / tau, dt=dt)
 
 
 def main() -> int:
@@ -64,7 +84,14 @@ def main() -> int:
     parser.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument("--noise", type=float, default=0.3, help="std of the Gaussian exploration noise")
+    parser.add_argument("--noise", type=float, default=0.3, help="std of the exploration noise (stationary std for ou)")
+    parser.add_argument(
+        "--noise-type",
+        default="normal",
+        choices=["normal", "ou"],
+        help="normal: i.i.d. Gaussian per policy step; ou: Ornstein-Uhlenbeck, correlated over --noise-tau",
+    )
+    parser.add_argument("--noise-tau", type=float, default=1.0, help="ou: correlation time (s)")
     parser.add_argument("--horizon", type=float, default=3.0)
     parser.add_argument("--replan-period", type=float, default=None, help="IRP: seconds between re-plans (default dt)")
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
@@ -76,6 +103,7 @@ def main() -> int:
 
     config = {**args.config, "uncertainty": bool(args.uncertainty)}
     env = make_vec_env(args.env, n_envs=1, seed=args.seed, env_kwargs=dict(config=config))
+    dt = env.get_attr("world_spec")[0].dt
     model = IRP(
         "MlpPolicy",
         env,
@@ -88,7 +116,7 @@ def main() -> int:
         learning_starts=1000,
         batch_size=args.batch,
         gamma=0.99,
-        action_noise=NormalActionNoise(np.zeros(4), args.noise * np.ones(4)),
+        action_noise=exploration_noise(args.noise_type, args.noise, args.noise_tau, dt),
         policy_kwargs=dict(net_arch=list(args.net_arch)),
         compile_targets=not args.eager,
         seed=args.seed,

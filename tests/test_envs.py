@@ -315,6 +315,7 @@ def test_perfect_tracking_reaches_goal_in_lane_centre():
             break
     assert trunc and not term
     assert info["is_success"] and not info["is_collision"] and not info["is_offroad"]
+    assert not info["is_timeout"] and abs(info["final_d"]) < 0.1
     assert r > 0.4
     assert info["world"]["ego"][L.EGO_S] >= info["world"]["road"][L.ROAD_GOAL_S] - 1.0
     assert np.isfinite(info["avg_reward_per_step"])
@@ -366,7 +367,7 @@ def test_termination_collision_offroad_and_time_limit():
         _, r, term, trunc, info = env.step(np.array([0.0, 0.0, 0.0, 0.6]))
         if term or trunc:
             break
-    assert term and not trunc and info["is_collision"] and not info["is_success"]
+    assert term and not trunc and info["is_collision"] and not info["is_success"] and not info["is_timeout"]
     assert r < -4.0
 
     env = make("irp-traffic-v0", perfect_tracking=True, lanes_count=1, traffic_count=0, **ZERO_NOISE)
@@ -382,7 +383,7 @@ def test_termination_collision_offroad_and_time_limit():
     for i in range(10):
         _, _, term, trunc, info = env.step(np.array([0.0, 0.0, -1.0, -1.0]))
         assert trunc == (i == 9) and not term
-    assert not info["is_success"]
+    assert not info["is_success"] and info["is_timeout"]
 
 
 def test_actions_are_clipped():

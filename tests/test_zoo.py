@@ -150,7 +150,7 @@ def test_evaluate_writes_json_and_gif(trained, tmp_path):
     )  # fmt: skip
     data = json.loads(out.read_text())
     assert data["episodes"] == 2 and data["seeds"] == [7, 8] and data["algo"] == "irp_up"
-    for key in ("success_rate", "collision_rate", "offroad_rate", "avg_reward_per_step"):
+    for key in ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "avg_reward_per_step"):
         assert key in data and np.isfinite(data[key])
     assert data["env_kwargs"]["config"]["uncertainty"] is True
     assert summary["collision_rate"] == np.mean([e["is_collision"] for e in data["per_episode"]])
