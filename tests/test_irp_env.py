@@ -219,3 +219,43 @@ def test_rp_beats_untrained_policy_on_scenario_1():
 )
 def test_irp_beats_untrained_policy_on_scenario_1():
     _check_learning("--prediction", "irp")
+
+
+def test_action_gap_script_measures_a_known_critic():
+    """scripts/action_gap.py on a critic replaced by ``Q(s, a) = -10 (a_d - 0.5)^2``: along ``d`` the
+    range over ``[-1, 1]`` is 22.5, every other dimension is flat, and a policy at ``a_d = -1`` is
+    improvable (by more than 1) on every state."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "action_gap.py"
+    spec = importlib.util.spec_from_file_location("action_gap", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+    env = exact_env()
+    model = IRP("MlpPolicy", env, prediction="rp", learning_starts=10, buffer_size=100, compile_targets=False)
+
+    class Fixed(th.nn.Module):
+        def set_training_mode(self, mode: bool) -> None:
+            self.train(mode)
+
+    class KnownCritic(Fixed):
+        def forward(self, obs, action):
+            return (-10.0 * (action[:, 1:2] - 0.5) ** 2,)
+
+    class FixedActor(Fixed):
+        def forward(self, obs):
+            return th.tensor([0.0, -1.0, 0.0, 0.5]).expand(obs.shape[0], 4)
+
+    model.policy.critic = KnownCritic()
+    model.policy.actor = FixedActor()
+    obs = module.visited_states(model, "irp-obstacles-v0", EXACT, 8, 0.3, 0)
+    assert obs.shape == (8, env.observation_space.shape[0])
+    out = module.action_gap(model, obs, grid=21)
+    assert out["q_range_over_action"]["d"] == pytest.approx(22.5, rel=1e-5)
+    for name in ("T", "s", "v"):
+        assert out["q_range_over_action"][name] == pytest.approx(0.0, abs=1e-6)
+    assert out["frac_states_greedy_1_above_pi"]["d"] == 1.0 and out["frac_states_greedy_1_above_pi"]["T"] == 0.0
+    assert out["saturated_frac"]["d"] == 1.0 and out["saturated_frac"]["T"] == 0.0
+    assert out["q_pi_mean"] == pytest.approx(-22.5) and out["q_pi_std_over_states"] == pytest.approx(0.0, abs=1e-6)

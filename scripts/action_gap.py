@@ -1,0 +1,94 @@
+"""How much does a trained critic's ``Q(s, a)`` depend on the action? (the action gap)
+
+    python scripts/action_gap.py MODEL.zip --config '{"policy_frequency": 5}'
+
+DDPG improves the actor along ``dQ/da`` at ``a = pi(s)``; when ``Q(s, .)`` is flat next to its
+state-to-state spread, that gradient is mostly fitting noise. With a goal re-planned every policy
+step ``dt``, the stored action of an IRP transition drives the car for one ``dt`` before the target
+actor takes over, so the spread of ``Q(s, .)`` over actions shrinks with ``dt`` (in RP the action
+fixes the whole 3-s plan of the target).
+
+The script drives the model's deterministic policy plus Gaussian noise (std ``--noise``) in the env
+for ``--states`` steps, then for every visited state ``s`` sweeps each action dimension over
+``--grid`` values in ``[-1, 1]`` (the other dimensions at ``pi(s)``) and prints, per dimension,
+the mean over states of ``max_a Q - min_a Q`` and the fraction of states whose greedy value along
+that line is more than 1 above ``Q(s, pi(s))`` (the actor is far from the critic's optimum), next
+to the std over states of ``Q(s, pi(s))``. Also the fraction of actor outputs at ``|a| > 0.99``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+
+import envs  # noqa: F401  (registers the gymnasium ids)
+from sb3_irp import IRP
+
+DIMS = ("T", "d", "s", "v")
+
+
+def visited_states(model: IRP, env_id: str, config: dict, n: int, noise: float, seed: int) -> np.ndarray:
+    env = gym.make(env_id, config=config)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    out = []
+    while len(out) < n:
+        out.append(obs)
+        action, _ = model.predict(obs, deterministic=True)
+        action = np.clip(action + noise * rng.standard_normal(action.shape), -1.0, 1.0)
+        obs, _, terminated, truncated, _ = env.step(action)
+        if terminated or truncated:
+            obs, _ = env.reset(seed=int(rng.integers(1 << 30)))
+    return np.asarray(out, dtype=np.float32)
+
+
+@th.no_grad()
+def action_gap(model: IRP, obs: np.ndarray, grid: int) -> dict[str, object]:
+    policy = model.policy
+    o = th.as_tensor(obs, device=model.device)
+    a_pi = policy.actor(o)  # [N, 4], normalized actions
+    q_pi = policy.critic(o, a_pi)[0].squeeze(-1)
+    values = th.linspace(-1.0, 1.0, grid, device=model.device)
+    out: dict[str, object] = {
+        "states": len(obs),
+        "q_pi_mean": float(q_pi.mean()),
+        "q_pi_std_over_states": float(q_pi.std()),
+        "saturated_frac": {k: float((a_pi[:, j].abs() > 0.99).float().mean()) for j, k in enumerate(DIMS)},
+    }
+    spread, improvable = {}, {}
+    for j, name in enumerate(DIMS):
+        a = a_pi.unsqueeze(1).repeat(1, grid, 1)  # [N, G, 4]
+        a[:, :, j] = values
+        q = policy.critic(o.unsqueeze(1).expand(-1, grid, -1).reshape(-1, o.shape[-1]), a.reshape(-1, 4))[0]
+        q = q.reshape(len(obs), grid)
+        spread[name] = float((q.max(1).values - q.min(1).values).mean())
+        improvable[name] = float((q.max(1).values > q_pi + 1.0).float().mean())
+    out["q_range_over_action"] = spread
+    out["frac_states_greedy_1_above_pi"] = improvable
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model", help="a model saved by IRP.save (e.g. check_learning.py --save)")
+    parser.add_argument("--env", default="irp-obstacles-v0")
+    parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON), as in training")
+    parser.add_argument("--states", type=int, default=512)
+    parser.add_argument("--grid", type=int, default=21)
+    parser.add_argument("--noise", type=float, default=0.3)
+    parser.add_argument("--seed", type=int, default=123)
+    args = parser.parse_args()
+    if args.states < 2 or args.grid < 2:
+        parser.error("--states and --grid must be at least 2")
+    th.set_num_threads(1)
+    model = IRP.load(args.model, device="cpu")
+    obs = visited_states(model, args.env, args.config, args.states, args.noise, args.seed)
+    print(json.dumps({"model": args.model, **action_gap(model, obs, args.grid)}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
