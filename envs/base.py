@@ -111,7 +111,11 @@ def irp_default_config() -> dict[str, Any]:
     ego lane) and traffic participants; each episode draws the count uniformly in ``[1, max]`` (0 if
     the maximum is 0).
     ``obstacle_s_range`` (m, relative to the ego start), ``obstacle_lateral_deviation`` (m) and
-    ``obstacle_heading_deviation`` (rad): uniform spawn ranges of obstacles.
+    ``obstacle_heading_deviation`` (rad): uniform spawn ranges of obstacles. The range ends 35 m
+    (2.5 s at the desired speed) before the 130 m goal, so that the ego can get back within the
+    success tolerance (1.5 m of the lane centre) after passing the last obstacle: with
+    ``[25, 115]`` the rule-based policy of ``scripts/scripted_policy.py`` succeeded in 1 of 11
+    episodes whose last obstacle lay beyond 100 m (57 % over 40 episodes, 82 % with ``[25, 95]``).
     ``traffic_s_range`` (m, relative to the ego start; traffic spawns on any lane at a lane centre),
     ``traffic_speed`` (m/s): initial and target speed range; ``lane_change_probability``: probability
     that a traffic participant starts a (safe) random lane change at each 1 s decision.
@@ -157,7 +161,7 @@ def irp_default_config() -> dict[str, Any]:
         "target_lane": "ego",
         "obstacles_count": 0,
         "traffic_count": 0,
-        "obstacle_s_range": [25.0, 115.0],
+        "obstacle_s_range": [25.0, 95.0],
         "obstacle_lateral_deviation": 0.5,
         "obstacle_heading_deviation": 20.0 * DEG,
         "traffic_s_range": [-40.0, 120.0],
