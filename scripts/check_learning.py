@@ -83,6 +83,7 @@ def main() -> int:
     parser.add_argument("--margin", type=float, default=0.2, help="required success-rate improvement")
     parser.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
     parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--n-critics", type=int, default=1, help="2: TD3's clipped double Q in the target")
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--noise", type=float, default=0.3, help="std of the exploration noise (stationary std for ou)")
     parser.add_argument(
@@ -117,7 +118,7 @@ def main() -> int:
         batch_size=args.batch,
         gamma=0.99,
         action_noise=exploration_noise(args.noise_type, args.noise, args.noise_tau, dt),
-        policy_kwargs=dict(net_arch=list(args.net_arch)),
+        policy_kwargs=dict(net_arch=list(args.net_arch), n_critics=args.n_critics),
         compile_targets=not args.eager,
         seed=args.seed,
         verbose=args.verbose,

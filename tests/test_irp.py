@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -123,6 +125,36 @@ def test_learn_logs_target_diagnostics(prediction, uncertainty):
         assert key in values and np.isfinite(values[key]), key
     assert 0.0 <= values["train/predicted_collision_frac"] <= 1.0
     assert model._n_updates > 50
+
+
+def test_warns_when_critic_targets_exceed_the_largest_return():
+    """A target above ``r_max / (1 - gamma)`` cannot come from the reward: train() warns once, and logs
+    ``train/target_max``; a fresh critic stays below the bound and does not warn."""
+    import warnings
+
+    from sb3_irp.irp.irp import max_return
+
+    spec = spec_small()
+    bound = max_return(spec, 0.99)
+    assert bound == pytest.approx(spec.reward.no_collision / 0.01)
+    model = small_model(venv(spec, max_steps=20), gamma=0.99)
+    model.set_logger(configure(None, []))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)  # any warning would fail here
+        model.learn(60)
+        model.train(gradient_steps=2, batch_size=16)
+    assert model.logger.name_to_value["train/target_max"] < bound
+    with th.no_grad():
+        for q in model.critic_target.q_networks:
+            q[-1].bias.fill_(10 * bound)  # a diverged target critic
+    with pytest.warns(UserWarning, match="critic is diverging"):
+        model.train(gradient_steps=1, batch_size=16)
+    assert model.logger.name_to_value["train/target_max"] > bound
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.train(gradient_steps=1, batch_size=16)  # once per model
+    positive = WorldSpec(max_others=3, prediction_steps=10, reward=dataclasses.replace(spec.reward, v=0.1))
+    assert max_return(positive, 0.99) is None
 
 
 def test_learn_with_compiled_targets():

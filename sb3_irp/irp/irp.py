@@ -30,6 +30,16 @@ from sb3_irp.world.layout import WorldSpec
 SelfIRP = TypeVar("SelfIRP", bound="IRP")
 
 
+def max_return(spec: WorldSpec, gamma: float) -> float | None:
+    """``r_max / (1 - gamma)``, the largest discounted return the reward can pay, or ``None`` when a
+    penalty weight is positive (the reward is then unbounded above)."""
+    w = spec.reward
+    penalties = (w.lat_acc, w.lat_jerk, w.long_acc, w.long_jerk, w.d, w.v)
+    if any(p > 0 for p in penalties) or gamma >= 1.0:
+        return None
+    return max(w.no_collision, w.collision, w.offroad) / (1.0 - gamma)
+
+
 def _as_world_spec(spec: Any) -> WorldSpec:
     if isinstance(spec, WorldSpec):
         return spec
@@ -344,7 +354,7 @@ class IRP(DDPG):
         assert self._target_builder is not None
 
         actor_losses, critic_losses = [], []
-        target_means, predicted_means, collision_fracs, offroad_fracs = [], [], [], []
+        target_means, target_maxes, predicted_means, collision_fracs, offroad_fracs = [], [], [], [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -378,6 +388,7 @@ class IRP(DDPG):
             valid = out.valid
             n_valid = max(int(valid.sum()), 1)
             target_means.append(out.target.mean().item())
+            target_maxes.append(out.target.max().item())
             predicted_means.append((out.predicted_return.sum() / n_valid).item())
             collision_fracs.append(out.ended_collision.sum().item() / n_valid)
             offroad_fracs.append(out.ended_offroad.sum().item() / n_valid)
@@ -387,9 +398,31 @@ class IRP(DDPG):
             self.logger.record("train/actor_loss", np.mean(actor_losses))
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         self.logger.record("train/target_mean", np.mean(target_means))
+        self.logger.record("train/target_max", np.max(target_maxes))
+        self._warn_if_diverging(float(np.max(target_maxes)))
         self.logger.record("train/predicted_return_mean", np.mean(predicted_means))
         self.logger.record("train/predicted_collision_frac", np.mean(collision_fracs))
         self.logger.record("train/predicted_offroad_frac", np.mean(offroad_fracs))
+
+    def _warn_if_diverging(self, target_max: float) -> None:
+        """Warn (once per model) when a critic target exceeds the largest return the reward can pay.
+
+        With every penalty weight ``<= 0`` a step pays at most ``r_max = max(no_collision, collision,
+        offroad)``, so no return exceeds ``r_max / (1 - gamma)``; a target above it is the critic's
+        extrapolation feeding on itself (the bootstrap ``Q'(o_H', pi'(o_H'))`` at predicted states the
+        buffer never visits, see ``docs/algorithm.md``, "Critic divergence").
+        """
+        if getattr(self, "_warned_divergence", False) or self._world_spec is None:
+            return
+        bound = max_return(self._world_spec, self.gamma)
+        if bound is not None and target_max > bound + 1e-6:
+            self._warned_divergence = True
+            warnings.warn(
+                f"IRP: a critic target ({target_max:.3g}) exceeds the largest achievable return "
+                f"r_max / (1 - gamma) = {bound:.3g}: the critic is diverging. Clipped double Q "
+                "(policy_kwargs=dict(n_critics=2)) or a lower learning rate usually cure it; see docs/algorithm.md.",
+                stacklevel=2,
+            )
 
     # ------------------------------------------------------------------ critic error vs realized returns
     def critic_error(self, n_episodes: int | None = None, max_transitions: int | None = None) -> dict[str, float] | None:
