@@ -128,14 +128,14 @@ def test_lazy_allocation_and_bytes_per_transition():
     buf = WorldReplayBuffer(10_000_000, obs_space, act_space, n_envs=2, max_others=5, prediction_steps=30)
     assert "observations" not in buf.__dict__ and "world_others" not in buf.__dict__
     bpt = buf.bytes_per_transition()
-    assert bpt["sb3"] == 2 * 49 * 4 + 4 * 4 + 12
+    assert bpt["sb3"] == 2 * 51 * 4 + 4 * 4 + 12  # obs and next_obs (11 + 5 * 8 features), action, reward, done, timeout
     assert bpt["world"] == (9 + 5 * 31 * 7 + 5 + 6) * 4
     assert bpt["total"] == bpt["sb3"] + bpt["world"]
     small = WorldReplayBuffer(4, obs_space, act_space, n_envs=2, max_others=5, prediction_steps=30)
     w = random_worlds(2, spec, np.random.default_rng(0))
     obs = world_features(w, spec).astype(np.float32)
     small.add(obs, obs, np.zeros((2, 4)), np.zeros(2), np.zeros(2), [{}, {}], world=w)
-    assert small.world_others.shape == (2, 2, 5, 31, 7) and small.observations.shape == (2, 2, 49)
+    assert small.world_others.shape == (2, 2, 5, 31, 7) and small.observations.shape == (2, 2, 51)
     np.testing.assert_array_equal(small.world_others[0], w["others"])
 
 

@@ -297,7 +297,7 @@ def test_world_spec_follows_config():
     assert u.others_vel_std == 0.7 and u.others_acc_std_d == 1.5 and u.k_sigma == 3.0
     assert u.ego_acc_std_s > 0.3
     assert env.world_spec.dt == pytest.approx(0.2) and env.world_spec.max_others == 3
-    assert env.observation_space.shape == (9 + 3 * 8,)
+    assert env.observation_space.shape == (11 + 3 * 8,)
     _, info = env.reset(seed=0)
     assert info["world"]["others"].shape == (3, 11, 7)
     perfect = make("irp-traffic-v0", perfect_tracking=True).world_spec.uncertainty

@@ -111,7 +111,7 @@ def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
         assert float(out.bootstrap[0]) == 0.0 and paid[-1] < -4.0  # the collision penalty was paid and predicted
 
 
-@pytest.mark.parametrize("seed,crash", [(0, False), (3, False), (1, True)])
+@pytest.mark.parametrize("seed,crash", [(0, False), (2, False), (1, True)])
 def test_irp_target_equals_rewards_paid_in_closed_loop(seed, crash):
     """Perfect tracking, no noise, static obstacles: when the env is driven by the target actor itself
     (``a_k = pi'(o_k)`` at every step, ``a_0`` included), the IRP target of ``(s_0, a_0)`` is the

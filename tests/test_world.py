@@ -189,6 +189,8 @@ def reference_features(ego, others, mask, road, spec):
         road[L.ROAD_SPEED_LIMIT] / sc.speed_limit,
         ego[L.EGO_LENGTH] / sc.length,
         ego[L.EGO_WIDTH] / sc.width,
+        (road[L.ROAD_D_MAX] - ego[L.EGO_D]) / sc.position_d,
+        (ego[L.EGO_D] - road[L.ROAD_D_MIN]) / sc.position_d,
     ]
     for k in range(len(mask)):
         o = others[k]

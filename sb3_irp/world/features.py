@@ -1,6 +1,11 @@
 """The state-feature map ``f`` (paper Sec. 4, State): world arrays -> observation vector.
 
-Ego features (9): ``d, d_dot, d_ddot, s_dot, s_ddot, heading, v_speed_limit, l, w``.
+Ego features (11): the paper's ``d, d_dot, d_ddot, s_dot, s_ddot, heading, v_speed_limit, l, w``,
+then the room to the road's edges ``D_MAX - d`` and ``d - D_MIN`` (m). The last two are this
+project's addition: the scenarios spawn the ego in any of three lanes, and without them the state
+does not say on which side a neighbouring lane exists. Measured without them (scenario 1, RP, 30k
+steps): the policy learned one swerve direction for all episodes (``d -> -5 m``, the action bound)
+and left the road in every episode that started in the lane at that edge (6 of 20).
 Per slot (8): ``s - s_ego, d - d_ego, heading, l, w, v_s - s_dot_ego, v_d, present``; the ``present``
 flag is 1 for a real participant and every feature of an empty slot is 0, so a network can tell an
 empty slot from a car at the ego's position. All features are divided by the fixed scales of
@@ -28,13 +33,15 @@ from sb3_irp.world.layout import (
     OTH_V_D,
     OTH_V_S,
     OTH_WIDTH,
+    ROAD_D_MAX,
+    ROAD_D_MIN,
     ROAD_SPEED_LIMIT,
     WorldSpec,
 )
 
 
 def features(ego: Array, others: Array, mask: Array, road: Array, spec: WorldSpec) -> Array:
-    """Observation ``[..., 9 + 8 K]`` from ego ``[..., 9]``, others at one step ``[..., K, 7]``,
+    """Observation ``[..., 11 + 8 K]`` from ego ``[..., 9]``, others at one step ``[..., K, 7]``,
     mask ``[..., K]`` and road ``[..., 6]``."""
     xp = namespace(ego, others, mask, road)
     sc = spec.scales
@@ -49,6 +56,8 @@ def features(ego: Array, others: Array, mask: Array, road: Array, spec: WorldSpe
             road[..., ROAD_SPEED_LIMIT] / sc.speed_limit,
             ego[..., EGO_LENGTH] / sc.length,
             ego[..., EGO_WIDTH] / sc.width,
+            (road[..., ROAD_D_MAX] - ego[..., EGO_D]) / sc.position_d,
+            (ego[..., EGO_D] - road[..., ROAD_D_MIN]) / sc.position_d,
         ),
         axis=-1,
     )

@@ -34,8 +34,9 @@ G_T, G_D, G_S, G_S_DOT = range(4)
 
 #: per-slot observation features: dS, dD, heading, l, w, dV_s, V_d, present
 OTHER_FEATURES = 8
-#: ego observation features: d, d_dot, d_ddot, s_dot, s_ddot, heading, v_limit, l, w
-EGO_FEATURES = 9
+#: ego observation features: d, d_dot, d_ddot, s_dot, s_ddot, heading, v_limit, l, w (the paper's),
+#: then the room to the road's edges, D_MAX - d and d - D_MIN (ours: see ``sb3_irp/world/features.py``)
+EGO_FEATURES = 11
 
 
 @dataclass
