@@ -83,7 +83,7 @@ def main() -> int:
     parser.add_argument("--margin", type=float, default=0.2, help="required success-rate improvement")
     parser.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
     parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--n-critics", type=int, default=1, help="2: TD3's clipped double Q in the target")
+    parser.add_argument("--n-critics", type=int, default=2, help="2: TD3's clipped double Q in the target (1: plain DDPG)")
     parser.add_argument("--lr", type=float, default=1e-3)
     parser.add_argument("--noise", type=float, default=0.3, help="std of the exploration noise (stationary std for ou)")
     parser.add_argument(

@@ -61,7 +61,7 @@ def test_zoo_configs_fair_and_complete():
     varied = {"env_kwargs"}  # action type and uncertainty flag, checked below
     irp_only = {"horizon"}
     reference = loaded["irp_up"][SCENARIOS[0]]
-    assert reference["policy_kwargs"] == "dict(net_arch=[400, 300])" and reference["gamma"] == 0.99
+    assert reference["policy_kwargs"] == "dict(net_arch=[400, 300], n_critics=2)" and reference["gamma"] == 0.99
     assert reference["noise_type"] == "normal"
     for algo, sections in loaded.items():
         assert set(sections) == set(SCENARIOS), algo

@@ -16,8 +16,10 @@ irp-obstacles-v0: &defaults
   # the same for all methods (the x axis of the paper's curves)
   n_timesteps: !!float 2e5
   policy: MlpPolicy
-  # the original DDPG paper's actor and critic, two hidden layers of 400 and 300 units
-  policy_kwargs: "dict(net_arch=[400, 300])"
+  # the original DDPG paper's actor and critic, two hidden layers of 400 and 300 units; two critics
+  # whose minimum is the bootstrap value (TD3's clipped double Q): with one critic the target diverged
+  # in the learning checks (targets 1e3-1e7 above the largest possible return, docs/algorithm.md)
+  policy_kwargs: "dict(net_arch=[400, 300], n_critics=2)"
   # one Adam learning rate for actor and critic (SB3 has one): 3e-4, between DDPG's 1e-4 (actor) and
   # 1e-3 (critic) and the common TD3/SAC default
   learning_rate: !!float 3e-4
