@@ -1,17 +1,21 @@
 """Learning check: IRP on scenario 1 (static obstacles) beats the untrained policy's success rate.
 
-    python scripts/check_learning.py                       # IRP, 40k steps (~10 min on 1 busy CPU thread)
+    python scripts/check_learning.py                       # IRP, 40k steps (~8 min on 1 busy CPU thread)
     python scripts/check_learning.py --prediction rp       # RP, 40k steps (~4 min)
+    python scripts/check_learning.py --config '{"reward": {"d": -0.02}}' --steps 30000 --seed 1
 
-Measured on this project's CPU (20 evaluation episodes, defaults; the untrained policy drives into
-the first obstacle on every seed: success 0, collision 1), at 30k steps over seeds 0-3: RP success
-0.25 / 0 / 0 / 0, IRP 0 (40k) / 0.05 / 0.10 / 0. Neither passes reliably at this budget; single-seed
-outcomes are chaotic. Details and diagnostics: ``docs/algorithm.md`` ("Learning check"), logs in
+Prints the success / collision / off-road / time-out / "reached the goal outside the 1.5 m lateral
+tolerance" rates and the mean return of the deterministic policy over ``--episodes`` evaluation
+episodes before and after training (same seeds), and exits 1 if training did not improve the success
+rate by at least ``--margin``. Two critics with the minimum as bootstrap by default (``--n-critics 1``
+is plain DDPG, whose targets diverged in these runs). ``--noise-type ou`` explores with temporally
+correlated noise.
+
+Measured on this project's CPU (20 evaluation episodes, defaults, 30k steps, seeds 0-1; the untrained
+policy collides in 85-100 % of the episodes): neither RP nor IRP passes. With the default weights both
+still collide; with ``lambda_d = -0.02`` RP avoids every obstacle but stays in the other lane. Details,
+diagnostics and every run: ``docs/algorithm.md`` ("Learning check"), logs in
 ``results/scenario1/learning_check/``.
-
-Prints the success/collision/off-road rates of the deterministic policy over ``--episodes`` evaluation
-episodes before and after training (same seeds) and exits 1 if training did not improve the success
-rate by at least ``--margin``.
 """
 
 from __future__ import annotations

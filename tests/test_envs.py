@@ -441,23 +441,3 @@ def test_render_rgb_array_shows_the_plan():
     plan_pixels = np.all(frame == np.array([220, 30, 30], dtype=np.uint8), axis=-1).sum()
     assert plan_pixels > 50
     env.close()
-
-
-def test_scenario_1_is_solvable_by_a_rule(capsys):
-    """The hand-written policy of scripts/scripted_policy.py (swerve into the free lane, come back) meets
-    the success criterion on most scenario-1 episodes: no obstacle sits so close to the goal that the ego
-    cannot get back within 1.5 m of its lane centre."""
-    import importlib.util
-    import json
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "scripted_policy.py"
-    spec = importlib.util.spec_from_file_location("scripted_policy", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    # 30 episodes: 0.80 success and no goal reached off the lane; with obstacles up to 115 m (of the 130 m
-    # goal) the same rule had 0.63 and 0.13
-    assert module.main(["--episodes", "30"]) == 0
-    rates = json.loads(capsys.readouterr().out.splitlines()[0])
-    assert rates["is_success"] >= 0.7 and rates["off_lane_at_goal"] == 0.0
-    assert sum(rates.values()) == pytest.approx(1.0)

@@ -1,0 +1,98 @@
+"""The diagnostic scripts under scripts/ (action gap, rule-based policy, exploration noise) on known inputs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+gym = pytest.importorskip("gymnasium")
+envs = pytest.importorskip("envs")
+
+from sb3_irp import IRP  # noqa: E402
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+EXACT = {
+    "perfect_tracking": True,
+    "localization_noise": {"position": 0.0, "heading": 0.0, "velocity": 0.0},
+    "detection_noise": {"position": 0.0, "heading": 0.0, "velocity": 0.0},
+    "actuation_noise": {"acceleration": 0.0, "steering": 0.0},
+}
+
+
+def load_script(name: str):
+    spec = importlib.util.spec_from_file_location(name.removesuffix(".py"), SCRIPTS / name)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def exact_env():
+    return gym.make("irp-obstacles-v0", config=EXACT)
+
+
+def test_ou_noise_has_the_requested_std_and_correlation_time():
+    """check_learning's Ornstein-Uhlenbeck noise: stationary std ``std``, lag-k autocorrelation
+    ``(1 - dt/tau)^k``; i.i.d. Gaussian noise has none."""
+    module = load_script("check_learning.py")
+    ou = module.exploration_noise("ou", 0.3, 1.0, 0.1)
+    x = np.array([ou() for _ in range(40_000)])
+    assert np.allclose(x.std(axis=0), 0.3, rtol=0.08)
+    lag10 = np.corrcoef(x[:-10, 0], x[10:, 0])[0, 1]
+    assert lag10 == pytest.approx(0.9**10, abs=0.06)
+    normal = module.exploration_noise("normal", 0.3, 1.0, 0.1)
+    y = np.array([normal() for _ in range(20_000)])
+    assert abs(np.corrcoef(y[:-1, 0], y[1:, 0])[0, 1]) < 0.05
+    with pytest.raises(ValueError, match="noise-tau"):
+        module.exploration_noise("ou", 0.3, 0.05, 0.1)
+
+
+def test_action_gap_script_measures_a_known_critic():
+    """scripts/action_gap.py on a critic replaced by ``Q(s, a) = -10 (a_d - 0.5)^2``: along ``d`` the
+    range over ``[-1, 1]`` is 22.5, every other dimension is flat, and a policy at ``a_d = -1`` is
+    improvable (by more than 1) on every state."""
+    module = load_script("action_gap.py")
+
+    env = exact_env()
+    model = IRP("MlpPolicy", env, prediction="rp", learning_starts=10, buffer_size=100, compile_targets=False)
+
+    class Fixed(th.nn.Module):
+        def set_training_mode(self, mode: bool) -> None:
+            self.train(mode)
+
+    class KnownCritic(Fixed):
+        def forward(self, obs, action):
+            return (-10.0 * (action[:, 1:2] - 0.5) ** 2,)
+
+    class FixedActor(Fixed):
+        def forward(self, obs):
+            return th.tensor([0.0, -1.0, 0.0, 0.5]).expand(obs.shape[0], 4)
+
+    model.policy.critic = KnownCritic()
+    model.policy.actor = FixedActor()
+    obs = module.visited_states(model, "irp-obstacles-v0", EXACT, 8, 0.3, 0)
+    assert obs.shape == (8, env.observation_space.shape[0])
+    out = module.action_gap(model, obs, grid=21)
+    assert out["q_range_over_action"]["d"] == pytest.approx(22.5, rel=1e-5)
+    for name in ("T", "s", "v"):
+        assert out["q_range_over_action"][name] == pytest.approx(0.0, abs=1e-6)
+    assert out["frac_states_greedy_1_above_pi"]["d"] == 1.0 and out["frac_states_greedy_1_above_pi"]["T"] == 0.0
+    assert out["saturated_frac"]["d"] == 1.0 and out["saturated_frac"]["T"] == 0.0
+    assert out["q_pi_mean"] == pytest.approx(-22.5) and out["q_pi_std_over_states"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_scenario_1_is_solvable_by_a_rule(capsys):
+    """The hand-written policy of scripts/scripted_policy.py (swerve into the free lane, come back) meets
+    the success criterion on most scenario-1 episodes: no obstacle sits so close to the goal that the ego
+    cannot get back within 1.5 m of its lane centre."""
+    module = load_script("scripted_policy.py")
+    # 30 episodes: 0.80 success and no goal reached off the lane; with obstacles up to 115 m (of the 130 m
+    # goal) the same rule had 0.63 and 0.13
+    assert module.main(["--episodes", "30"]) == 0
+    rates = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert rates["is_success"] >= 0.7 and rates["off_lane_at_goal"] == 0.0
+    assert sum(rates.values()) == pytest.approx(1.0)
