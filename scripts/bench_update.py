@@ -65,7 +65,8 @@ def build(args):
         rewards = rng.normal(0.3, 0.5, n).astype(np.float32)
         dones = (rng.uniform(size=n) < 0.01).astype(np.float32)
         env = DummyVecEnv([lambda spec=spec: FakeWorldEnv(spec)])
-        kwargs = dict(buffer_size=n, batch_size=args.batch, policy_kwargs=dict(net_arch=list(args.net_arch)), seed=0)
+        policy_kwargs = dict(net_arch=list(args.net_arch), n_critics=args.n_critics)
+        kwargs = dict(buffer_size=n, batch_size=args.batch, policy_kwargs=policy_kwargs, seed=0)
         if cfg is None:
             model = DDPG("MlpPolicy", env, **kwargs)
         else:
@@ -138,6 +139,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--net-arch", type=int, nargs="+", default=[400, 300])
     parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--n-critics", type=int, default=1, help="critics per model (2: the zoo's)")
     parser.add_argument("--horizon", type=int, default=30, help="prediction horizon in steps of dt")
     parser.add_argument("--steps", type=int, default=50, help="gradient steps per measurement")
     parser.add_argument("--rounds", type=int, default=3)
@@ -156,8 +158,8 @@ def main() -> None:
     models = build(args)
     bpt = next(m for m in models.values() if isinstance(m, IRP)).replay_buffer.bytes_per_transition()
     print(
-        f"torch {th.__version__}, {th.get_num_threads()} thread(s), net_arch {args.net_arch}, batch {args.batch}, "
-        f"horizon {args.horizon} steps"
+        f"torch {th.__version__}, {th.get_num_threads()} thread(s), net_arch {args.net_arch}, "
+        f"{args.n_critics} critic(s), batch {args.batch}, horizon {args.horizon} steps"
     )
     print(f"bytes per transition (per env): {bpt}")
     for model in models.values():  # warm-up
