@@ -128,8 +128,9 @@ def test_learn_logs_target_diagnostics(prediction, uncertainty):
 
 
 def test_warns_when_critic_targets_exceed_the_largest_return():
-    """A target above ``r_max / (1 - gamma)`` cannot come from the reward: train() warns once, and logs
-    ``train/target_max``; a fresh critic stays below the bound and does not warn."""
+    """A target above ``r_max / (1 - gamma)`` (plus the 10 % slack) cannot come from the reward: train() warns
+    once, and logs ``train/target_max``; a fresh critic stays below the bound and does not warn, nor does a
+    critic just above the bound."""
     import warnings
 
     from sb3_irp.irp.irp import max_return
@@ -144,6 +145,14 @@ def test_warns_when_critic_targets_exceed_the_largest_return():
         model.learn(60)
         model.train(gradient_steps=2, batch_size=16)
     assert model.logger.name_to_value["train/target_max"] < bound
+    with th.no_grad():
+        for q in model.critic_target.q_networks:
+            q[-1].weight.zero_()
+            q[-1].bias.fill_(1.04 * bound / 0.99**5)  # horizon 0.5 s = 5 steps: bootstrap 1.04 bound
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.train(gradient_steps=1, batch_size=16)
+    assert bound < model.logger.name_to_value["train/target_max"] < bound * (1 + IRP.divergence_slack)
     with th.no_grad():
         for q in model.critic_target.q_networks:
             q[-1].bias.fill_(10 * bound)  # a diverged target critic

@@ -209,13 +209,17 @@ SLOW = pytest.mark.skipif(not os.environ.get("SB3_IRP_SLOW"), reason="learning c
 @pytest.mark.slow
 @SLOW
 def test_rp_beats_untrained_policy_on_scenario_1():
-    _check_learning("--prediction", "rp")  # measured: success 0.25 vs 0 after 40k steps at seed 0 (~4 min); 0 at seeds 1-3
+    # measured with two critics, obstacles to 95 m and road-edge features: success 0.45 vs 0 after 100k steps at
+    # seed 0 (~10 min on 2 busy cores); at 30k steps 0 on seeds 0-1 (docs/algorithm.md, "Learning check")
+    _check_learning("--prediction", "rp", "--steps", "100000")
 
 
 @pytest.mark.slow
 @SLOW
 @pytest.mark.xfail(
-    reason="measured at seed 0: IRP success 0 after 40k-100k steps; 0.05/0.10/0 at seeds 1-3 (docs/algorithm.md)", strict=False
+    reason="measured at seed 0 with all fixes: IRP success 0 (collision 0.7) after 100k steps, where RP reached 0.45; "
+    "IRP's critic barely depends on the action at 10 Hz (docs/algorithm.md, 'Learning check')",
+    strict=False,
 )
 def test_irp_beats_untrained_policy_on_scenario_1():
-    _check_learning("--prediction", "irp")
+    _check_learning("--prediction", "irp", "--steps", "100000")

@@ -86,6 +86,8 @@ class IRP(DDPG):
     #: completed episodes (most recent first) used for ``train/critic_error``
     critic_error_episodes: ClassVar[int] = 20
     critic_error_max_transitions: ClassVar[int] = 5000
+    #: ``train()`` warns when a target exceeds ``r_max / (1 - gamma)`` by more than this fraction of it
+    divergence_slack: ClassVar[float] = 0.1
 
     def __init__(
         self,
@@ -405,7 +407,8 @@ class IRP(DDPG):
         self.logger.record("train/predicted_offroad_frac", np.mean(offroad_fracs))
 
     def _warn_if_diverging(self, target_max: float) -> None:
-        """Warn (once per model) when a critic target exceeds the largest return the reward can pay.
+        """Warn (once per model) when a critic target exceeds the largest return the reward can pay
+        by more than ``divergence_slack`` (a fraction of it).
 
         With every penalty weight ``<= 0`` a step pays at most ``r_max = max(no_collision, collision,
         offroad)``, so no return exceeds ``r_max / (1 - gamma)``; a target above it is the critic's
@@ -415,11 +418,14 @@ class IRP(DDPG):
         if getattr(self, "_warned_divergence", False) or self._world_spec is None:
             return
         bound = max_return(self._world_spec, self.gamma)
-        if bound is not None and target_max > bound + 1e-6:
+        # 10 % of slack: near the bound (a policy that earns ~r_max every step), the critic's own
+        # approximation error puts single targets slightly above it (50.1-52 measured) without diverging
+        if bound is not None and target_max > bound + self.divergence_slack * abs(bound):
             self._warned_divergence = True
             warnings.warn(
                 f"IRP: a critic target ({target_max:.3g}) exceeds the largest achievable return "
-                f"r_max / (1 - gamma) = {bound:.3g}: the critic is diverging. Clipped double Q "
+                f"r_max / (1 - gamma) = {bound:.3g} by more than {100 * self.divergence_slack:.0f}%: "
+                "the critic is diverging. Clipped double Q "
                 "(policy_kwargs=dict(n_critics=2)) or a lower learning rate usually cure it; see docs/algorithm.md.",
                 stacklevel=2,
             )
