@@ -30,7 +30,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
-import envs  # noqa: F401  (registers the gymnasium ids)
+import envs  # registers the gymnasium ids
 from sb3_irp import IRP
 
 
@@ -38,7 +38,7 @@ def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) ->
     import gymnasium as gym
 
     env = gym.make(env_id, config=config)
-    stats = {"is_success": 0, "is_collision": 0, "is_offroad": 0, "is_timeout": 0, "off_lane_at_goal": 0}
+    stats = dict.fromkeys(envs.OUTCOMES, 0)
     returns = []
     for i in range(episodes):
         obs, _ = env.reset(seed=seed + i)
@@ -48,10 +48,7 @@ def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) ->
             obs, r, terminated, truncated, info = env.step(action)
             ret += r
             done = terminated or truncated
-        for key in ("is_success", "is_collision", "is_offroad", "is_timeout"):
-            stats[key] += bool(info.get(key, False))
-        # reached the goal, but more than the success tolerance (1.5 m) off the lane centre
-        stats["off_lane_at_goal"] += bool(truncated and not info.get("is_timeout") and not info.get("is_success"))
+        stats[envs.episode_outcome(info)] += 1
         returns.append(ret)
     out = {k: v / episodes for k, v in stats.items()}
     out["return"] = float(np.mean(returns))

@@ -14,8 +14,8 @@ model and its replay buffer), samples ``--samples`` transitions and prints:
 * the ego state ``[s, d, d_dot, d_ddot, s_dot, s_ddot]`` at ``t`` and at ``H'`` and the action of the
   samples with the largest bootstrap values.
 
-RP only computes ``o_H'`` here (the end of the plan of ``a_t``); for an IRP model the rollout of the
-target actor is used (``TargetBuilder`` with ``prediction="irp"``).
+``o_H'`` is the one the model's own targets use (``TargetOutput.obs_h``): the end of the plan of
+``a_t`` for RP, the end of the target actor's re-planned rollout for IRP.
 """
 
 from __future__ import annotations
@@ -35,20 +35,6 @@ from sb3_irp.irp.targets import TargetBuilder
 from sb3_irp.world.layout import EGO_FEATURES
 
 EGO_NAMES = ("d", "d_dot", "d_ddot", "s_dot", "s_ddot", "heading", "v_limit", "l", "w", "room_right", "room_left")
-
-
-def bootstrap_observations(model: IRP, samples) -> tuple[th.Tensor, th.Tensor]:
-    """``(o_H', ego_H')`` of every sample: RP's end of the stored action's plan, or IRP's rollout of ``pi'``."""
-    spec = model._world_spec
-    tb = TargetBuilder(spec, model.gamma, model.prediction, False, model.horizon_steps, device="cpu")
-    if model.prediction == "rp":
-        _, egos, obs_h = tb._prologue(samples.ego, samples.actions, samples.others, samples.mask, samples.road)
-        return obs_h, egos[:, -1]
-    # IRP: re-run the loop of TargetBuilder.__call__ and keep the last observation
-    others, p, ego, _, _, obs = tb._prologue(samples.ego, samples.actions, samples.others, samples.mask, samples.road)
-    for k in range(1, tb.horizon_steps):
-        p, ego, _, obs = tb._irp_step(model.actor_target, ego, obs, others[:, k + 1], samples.mask, samples.road, None)
-    return obs, ego
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,11 +71,10 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
         )
         model.learn(args.steps, progress_bar=False)
-    if model.uncertainty:
-        parser.error("uncertainty propagation is not covered by this diagnosis")
     samples = model.replay_buffer.sample(args.samples)
     with th.no_grad():
-        obs_h, ego_h = bootstrap_observations(model, samples)
+        out = model._target_builder(samples, model.actor_target, model.critic_target)  # the model's own targets
+        obs_h, ego_h = out.obs_h, out.ego_h
         q_h = TargetBuilder._q(model.actor_target, model.critic_target, obs_h)
         q_sa = model.critic(samples.observations, samples.actions)[0][:, 0]
     bound = max_return(model._world_spec, model.gamma)

@@ -21,7 +21,7 @@ import json
 import gymnasium as gym
 import numpy as np
 
-import envs  # noqa: F401  (registers the gymnasium ids)
+import envs  # registers the gymnasium ids
 from sb3_irp.world import action_from_goal
 from sb3_irp.world.layout import (
     EGO_S,
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--episodes must be at least 1")
     env = gym.make(args.env, config=args.config)
     spec = env.unwrapped.world_spec
-    outcomes = {k: 0 for k in ("is_success", "is_collision", "is_offroad", "is_timeout", "off_lane_at_goal")}
+    outcomes = dict.fromkeys(envs.OUTCOMES, 0)
     by_last = {}
     for i in range(args.episodes):
         _, info = env.reset(seed=args.seed + i)
@@ -99,8 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             a = np.clip(action_from_goal(goal, info["world"]["ego"], spec), -1.0, 1.0)
             _, _, terminated, truncated, info = env.step(a)
             done = terminated or truncated
-        result = next((k for k in ("is_success", "is_collision", "is_offroad", "is_timeout") if info.get(k)), None)
-        result = result or "off_lane_at_goal"
+        result = envs.episode_outcome(info)
         outcomes[result] += 1
         bucket = "none" if np.isnan(last) else f"{int(last // 20) * 20}-{int(last // 20) * 20 + 20} m"
         by_last.setdefault(bucket, {}).setdefault(result, 0)

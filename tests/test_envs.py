@@ -316,6 +316,9 @@ def test_perfect_tracking_reaches_goal_in_lane_centre():
     assert trunc and not term
     assert info["is_success"] and not info["is_collision"] and not info["is_offroad"]
     assert not info["is_timeout"] and abs(info["final_d"]) < 0.1
+    assert envs.episode_outcome(info) == "is_success"
+    info_off_lane = {**info, "is_success": False}  # the goal reached outside the 1.5 m tolerance
+    assert envs.episode_outcome(info_off_lane) == "off_lane_at_goal"
     assert r > 0.4
     assert info["world"]["ego"][L.EGO_S] >= info["world"]["road"][L.ROAD_GOAL_S] - 1.0
     assert np.isfinite(info["avg_reward_per_step"])
@@ -368,6 +371,7 @@ def test_termination_collision_offroad_and_time_limit():
         if term or trunc:
             break
     assert term and not trunc and info["is_collision"] and not info["is_success"] and not info["is_timeout"]
+    assert envs.episode_outcome(info) == "is_collision"
     assert r < -4.0
 
     env = make("irp-traffic-v0", perfect_tracking=True, lanes_count=1, traffic_count=0, **ZERO_NOISE)
@@ -377,6 +381,7 @@ def test_termination_collision_offroad_and_time_limit():
         if term or trunc:
             break
     assert term and info["is_offroad"] and not info["is_collision"]
+    assert envs.episode_outcome(info) == "is_offroad"
 
     env = make("irp-traffic-v0", perfect_tracking=True, duration=1.0, traffic_count=0)
     env.reset(seed=0)
@@ -384,6 +389,7 @@ def test_termination_collision_offroad_and_time_limit():
         _, _, term, trunc, info = env.step(np.array([0.0, 0.0, -1.0, -1.0]))
         assert trunc == (i == 9) and not term
     assert not info["is_success"] and info["is_timeout"]
+    assert envs.episode_outcome(info) == "is_timeout"
 
 
 def test_actions_are_clipped():

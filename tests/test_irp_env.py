@@ -167,6 +167,9 @@ def test_irp_target_equals_rewards_paid_in_closed_loop(seed, crash):
             o = th.as_tensor(obs)[None]
             q = float(model.critic_target(o, model.actor_target(o))[0])
         np.testing.assert_allclose(float(out.bootstrap[0]), gamma**h * q, atol=1e-5)
+        # the bootstrap observation and ego are the env's after H' steps
+        np.testing.assert_allclose(out.obs_h[0].numpy(), obs, atol=1e-4)
+        np.testing.assert_allclose(out.ego_h[0].numpy(), info["world"]["ego"], atol=1e-3)
     # and RP, which keeps a_0's plan, predicts a different trajectory than the closed loop ran
     assert abs(float(rp.target[0, 0]) - float(out.target[0, 0])) > 1e-3
 

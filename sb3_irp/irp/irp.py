@@ -148,6 +148,8 @@ class IRP(DDPG):
         self.replan_period = replan_period
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
+        #: the divergence warning of ``train()`` was given (once per model)
+        self._warned_divergence = False
         #: the env's WorldSpec as a dict (saved with the model, so a model loads without an env)
         self.world_spec_dict: dict | None = None
         self.horizon_steps: int | None = None
@@ -413,9 +415,9 @@ class IRP(DDPG):
         With every penalty weight ``<= 0`` a step pays at most ``r_max = max(no_collision, collision,
         offroad)``, so no return exceeds ``r_max / (1 - gamma)``; a target above it is the critic's
         extrapolation feeding on itself (the bootstrap ``Q'(o_H', pi'(o_H'))`` at predicted states the
-        buffer never visits, see ``docs/algorithm.md``, "Critic divergence").
+        buffer never visits, see ``docs/algorithm.md``, "Learning check", 3).
         """
-        if getattr(self, "_warned_divergence", False) or self._world_spec is None:
+        if self._warned_divergence or self._world_spec is None:
             return
         bound = max_return(self._world_spec, self.gamma)
         # 10 % of slack: near the bound (a policy that earns ~r_max every step), the critic's own

@@ -49,7 +49,8 @@ ROLLOUT_DTYPES = ("float32", "bfloat16")
 
 
 class TargetOutput(NamedTuple):
-    """Critic target and diagnostics, all ``[B]`` except ``target`` (``[B, 1]``, the networks' dtype)."""
+    """Critic target and diagnostics, all ``[B]`` except ``target`` (``[B, 1]``, the networks' dtype),
+    ``obs_h`` and ``ego_h``."""
 
     target: th.Tensor
     predicted_return: th.Tensor  # sum_{k=1}^{H'-1} gamma^k alive_k R_k (0 where the real step was terminal)
@@ -57,6 +58,8 @@ class TargetOutput(NamedTuple):
     ended_collision: th.Tensor  # bool: the predicted rollout ended with a collision
     ended_offroad: th.Tensor  # bool: ... with leaving the road (and no collision)
     valid: th.Tensor  # bool: the real transition was not terminal (a predicted rollout was used)
+    obs_h: th.Tensor  # [B, obs_dim] the observation o_{H'} the bootstrap is evaluated at (for diagnostics)
+    ego_h: th.Tensor  # [B, 9] the predicted ego at H' (Minkowski-inflated l, w under UP)
 
 
 def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
@@ -303,6 +306,8 @@ class TargetBuilder:
             ended_collision=ended_collision,
             ended_offroad=ended_offroad,
             valid=valid,
+            obs_h=obs_h,
+            ego_h=egos[:, -1],
         )
 
 
