@@ -213,7 +213,7 @@ SLOW = pytest.mark.skipif(not os.environ.get("SB3_IRP_SLOW"), reason="learning c
 @SLOW
 def test_rp_beats_untrained_policy_on_scenario_1():
     # measured with two critics, obstacles to 95 m and road-edge features: success 0.45 vs 0 after 100k steps at
-    # seed 0 (~10 min on 2 busy cores); at 30k steps 0 on seeds 0-1 (docs/algorithm.md, "Learning check")
+    # seed 0 (~10 min on 2 busy cores), but 0 at seed 1; at 30k steps 0 on seeds 0-1 (docs/algorithm.md)
     _check_learning("--prediction", "rp", "--steps", "100000")
 
 
