@@ -73,7 +73,8 @@ def exploration_noise(kind: str, std: float, tau: float, dt: float) -> ActionNoi
     return OrnsteinUhlenbeckActionNoise(np.zeros(4), sigma * np.ones(4), theta=1.0 / tau, dt=dt)
 
 
-def main() -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of this script (``scripts/diagnose_bootstrap.py`` trains with the same settings)."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="irp-obstacles-v0")
     parser.add_argument("--prediction", default="irp", choices=["rp", "irp"])
@@ -100,13 +101,19 @@ def main() -> int:
     parser.add_argument("--save", default=None, help="save the trained model here")
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the targets")
     parser.add_argument("--verbose", type=int, default=0, help="1: SB3's training logs every 20 episodes")
-    args = parser.parse_args()
-    th.set_num_threads(1)
+    return parser
 
-    config = {**args.config, "uncertainty": bool(args.uncertainty)}
-    env = make_vec_env(args.env, n_envs=1, seed=args.seed, env_kwargs=dict(config=config))
+
+def env_config(args: argparse.Namespace) -> dict:
+    """The env config of a run: ``--config`` plus the uncertainty flag."""
+    return {**args.config, "uncertainty": bool(args.uncertainty)}
+
+
+def make_model(args: argparse.Namespace) -> IRP:
+    """The untrained model of a run (its training env inside), from :func:`build_parser`'s arguments."""
+    env = make_vec_env(args.env, n_envs=1, seed=args.seed, env_kwargs=dict(config=env_config(args)))
     dt = env.get_attr("world_spec")[0].dt
-    model = IRP(
+    return IRP(
         "MlpPolicy",
         env,
         prediction=args.prediction,
@@ -124,6 +131,13 @@ def main() -> int:
         seed=args.seed,
         verbose=args.verbose,
     )
+
+
+def main() -> int:
+    args = build_parser().parse_args()
+    th.set_num_threads(1)
+    config = env_config(args)
+    model = make_model(args)
     eval_seed = 10_000 + args.seed
     before = evaluate(model, args.env, config, args.episodes, eval_seed)
     print(f"untrained: {before}", flush=True)

@@ -23,12 +23,10 @@ from __future__ import annotations
 import argparse
 import json
 
+import check_learning  # this folder (sys.path[0] when run as a script)
 import numpy as np
 import torch as th
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.noise import NormalActionNoise
 
-import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp import IRP
 from sb3_irp.irp.irp import max_return
 from sb3_irp.irp.targets import TargetBuilder
@@ -55,22 +53,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.model:
         model = IRP.load(args.model, device="cpu")
         model.load_replay_buffer(args.buffer)
-    else:
-        config = {**args.config, "uncertainty": False}
-        env = make_vec_env("irp-obstacles-v0", n_envs=1, seed=args.seed, env_kwargs=dict(config=config))
-        model = IRP(
-            "MlpPolicy",
-            env,
-            prediction=args.prediction,
-            learning_rate=1e-3,
-            buffer_size=args.steps,
-            learning_starts=1000,
-            batch_size=64,
-            action_noise=NormalActionNoise(np.zeros(4), 0.3 * np.ones(4)),
-            policy_kwargs=dict(net_arch=[64, 64], n_critics=args.n_critics),
-            seed=args.seed,
-        )
-        model.learn(args.steps, progress_bar=False)
+    else:  # check_learning.py's run with these arguments
+        run = check_learning.build_parser().parse_args(
+            ["--prediction", args.prediction, "--steps", str(args.steps), "--seed", str(args.seed),
+             "--n-critics", str(args.n_critics), "--config", json.dumps(args.config)]
+        )  # fmt: skip
+        model = check_learning.make_model(run)
+        model.learn(args.steps)
     samples = model.replay_buffer.sample(args.samples)
     with th.no_grad():
         out = model._target_builder(samples, model.actor_target, model.critic_target)  # the model's own targets
