@@ -97,6 +97,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--noise-tau", type=float, default=1.0, help="ou: correlation time (s)")
     parser.add_argument("--horizon", type=float, default=3.0)
     parser.add_argument("--replan-period", type=float, default=None, help="IRP: seconds between re-plans (default dt)")
+    parser.add_argument(
+        "--no-clip-bootstrap",
+        dest="clip_bootstrap",
+        action="store_false",
+        help="do not clip Q'(o_H') at r_max / (1 - gamma) (the paper's target)",
+    )
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
     parser.add_argument("--save", default=None, help="save the trained model here")
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the targets")
@@ -120,6 +126,7 @@ def make_model(args: argparse.Namespace) -> IRP:
         uncertainty=args.uncertainty,
         horizon=args.horizon,
         replan_period=args.replan_period,
+        clip_bootstrap=args.clip_bootstrap,
         learning_rate=args.lr,
         buffer_size=args.steps,
         learning_starts=1000,

@@ -16,6 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_irp import IRP, WorldReplayBuffer
 from sb3_irp.irp.fake import FakeWorldEnv
+from sb3_irp.irp.irp import max_return
 from sb3_irp.world.layout import WorldSpec
 
 th.set_num_threads(1)
@@ -75,6 +76,8 @@ def test_bad_inputs():
         small_model(prediction="rp", replan_period=0.2)
     with pytest.raises(ValueError, match="number of seconds"):
         small_model(replan_period="fast")
+    with pytest.raises(ValueError, match="clip_bootstrap must be a bool"):
+        small_model(clip_bootstrap="yes")
     with pytest.raises(ValueError, match="exposing `world_spec`"):
         IRP("MlpPolicy", DummyVecEnv([NoWorldEnv]))
     with pytest.raises(ValueError, match="Minkowski-inflated"):
@@ -133,12 +136,10 @@ def test_warns_when_critic_targets_exceed_the_largest_return():
     critic just above the bound."""
     import warnings
 
-    from sb3_irp.irp.irp import max_return
-
     spec = spec_small()
     bound = max_return(spec, 0.99)
     assert bound == pytest.approx(spec.reward.no_collision / 0.01)
-    model = small_model(venv(spec, max_steps=20), gamma=0.99)
+    model = small_model(venv(spec, max_steps=20), gamma=0.99, clip_bootstrap=False)
     model.set_logger(configure(None, []))
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)  # any warning would fail here
@@ -164,6 +165,43 @@ def test_warns_when_critic_targets_exceed_the_largest_return():
         model.train(gradient_steps=1, batch_size=16)  # once per model
     positive = WorldSpec(max_others=3, prediction_steps=10, reward=dataclasses.replace(spec.reward, v=0.1))
     assert max_return(positive, 0.99) is None
+
+
+def test_clip_bootstrap_bounds_a_diverged_target_critic():
+    """With clip_bootstrap (the default) a target critic far above ``r_max / (1 - gamma)`` gives targets at or
+    below the bound, no divergence warning, and ``train/bootstrap_clipped_frac`` = 1 (every bootstrapped
+    transition was clipped); a reward unbounded above cannot be clipped: a clear error."""
+    import warnings
+
+    spec = spec_small()
+    bound = max_return(spec, 0.99)
+    model = small_model(venv(spec, max_steps=20), gamma=0.99)
+    model.set_logger(configure(None, []))
+    model.learn(60)
+    model.train(gradient_steps=1, batch_size=16)
+    assert model.logger.name_to_value["train/bootstrap_clipped_frac"] == 0.0  # a fresh critic is far below
+    with th.no_grad():
+        for q in model.critic_target.q_networks:
+            q[-1].weight.zero_()
+            q[-1].bias.fill_(10 * bound)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.train(gradient_steps=1, batch_size=16)
+    logged = model.logger.name_to_value
+    assert logged["train/target_max"] <= bound + 1e-3
+    # predicted collisions / off-road and real terminals are not bootstrapped, hence not clipped
+    assert 0.5 < logged["train/bootstrap_clipped_frac"] <= 1.0
+    samples = model.replay_buffer.sample(64)
+    with th.no_grad():
+        out = model._target_builder(samples, model.actor_target, model.critic_target)
+    bootstrapped = out.bootstrap != 0
+    assert th.equal(out.clipped, bootstrapped)
+    np.testing.assert_allclose(out.bootstrap[bootstrapped].numpy(), 0.99**5 * bound, rtol=1e-5)
+
+    positive = WorldSpec(max_others=3, prediction_steps=10, reward=dataclasses.replace(spec.reward, v=0.1))
+    with pytest.raises(ValueError, match="unbounded"):
+        small_model(venv(positive, max_steps=20), gamma=0.99)
+    small_model(venv(positive, max_steps=20), gamma=0.99, clip_bootstrap=False)  # the paper's target: fine
 
 
 def test_learn_with_compiled_targets():
@@ -288,11 +326,13 @@ def test_save_load_round_trip(tmp_path):
     obs = env.reset()
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
-    irp = small_model(env, uncertainty=True, horizon=0.8, replan_period=0.4)
+    assert loaded.clip_bootstrap and loaded._target_builder.value_max == pytest.approx(max_return(model.world_spec, 0.95))
+    irp = small_model(env, uncertainty=True, horizon=0.8, replan_period=0.4, clip_bootstrap=False)
     irp.save(tmp_path / "irp.zip")
     loaded_irp = IRP.load(tmp_path / "irp.zip")
     assert (loaded_irp.replan_period, loaded_irp.replan_steps) == (0.4, 4)
     assert loaded_irp._target_builder.replan_steps == 4
+    assert not loaded_irp.clip_bootstrap and loaded_irp._target_builder.value_max is None
 
     small = IRP.load(path, buffer_size=1)
     assert small.replay_buffer.buffer_size == 1

@@ -73,9 +73,12 @@ def make_samples(spec: WorldSpec, n: int, seed: int = 0, dtype=th.float64) -> Wo
     )
 
 
-def reference_target(samples, i, actor, critic, spec, gamma, prediction, uncertainty, h, replan_steps=1):
+def reference_target(
+    samples, i, actor, critic, spec, gamma, prediction, uncertainty, h, replan_steps=1, value_max=float("inf")
+):
     """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
-    with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans)."""
+    with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans; the
+    bootstrap value is ``min(Q', value_max)``)."""
     ego0 = samples.ego[i].numpy()
     others = samples.others[i].numpy()  # [K, H+1, 7]
     mask = samples.mask[i].numpy()
@@ -102,7 +105,7 @@ def reference_target(samples, i, actor, critic, spec, gamma, prediction, uncerta
     def q(obs):
         with th.no_grad():
             o = th.as_tensor(obs, dtype=th.float64)[None]
-            return float(th.cat(critic(o, actor(o)), dim=1).min())
+            return min(float(th.cat(critic(o, actor(o)), dim=1).min()), value_max)
 
     p0 = plan(ego0, goal_from_action(a0, ego0, spec))
     egos = [ego0]
@@ -165,6 +168,28 @@ def test_batched_targets_match_reference(prediction, uncertainty, h, c):
     if h >= 20:
         # the batch exercises both branches of the termination mask
         assert 0 < int(out.ended_collision.sum()) < int(out.valid.sum())
+
+
+@pytest.mark.parametrize("prediction", ["rp", "irp"])
+def test_clipped_bootstrap_matches_reference(prediction):
+    """``value_max`` clips ``Q'(o_H', .)`` from above: set between the batch's bootstrap values, the batched
+    targets equal the reference's ``min(Q', value_max)`` and ``clipped`` flags exactly those above it."""
+    spec = WorldSpec()
+    actor, critic = make_nets(spec)
+    samples = make_samples(spec, 48, seed=2)
+    h = 10
+    with th.no_grad():
+        free = TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64)(samples, actor, critic)
+        q_h = free.bootstrap / GAMMA**h
+        alive = free.bootstrap != 0
+        value_max = float(q_h[alive].median())
+        out = TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64, value_max=value_max)(samples, actor, critic)
+    ref = [reference_target(samples, i, actor, critic, spec, GAMMA, prediction, False, h, 1, value_max) for i in range(48)]
+    np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(ref), rtol=1e-5, atol=1e-5)
+    assert th.equal(out.clipped, alive & (q_h > value_max))
+    assert 0 < int(out.clipped.sum()) < int(alive.sum())
+    with pytest.raises(ValueError, match="value_max"):
+        TargetBuilder(spec, GAMMA, prediction, False, h, value_max=float("nan"))
 
 
 @pytest.mark.parametrize("uncertainty", [False, True])

@@ -77,6 +77,11 @@ class IRP(DDPG):
         rollout; each plan (``a_t``'s first) is followed for this long. ``None`` (default) is the env's
         ``dt``, the paper's IRP; ``horizon`` gives RP's target. A multiple of ``dt`` in ``[dt, horizon]``.
         See ``docs/algorithm.md`` ("Re-planning period").
+    :param clip_bootstrap: clip the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` from above at
+        ``r_max / (1 - gamma)`` (:func:`max_return`), the largest return the reward can pay: a value above
+        it is the critic's extrapolation, which fed on itself and diverged in the learning checks even
+        with two critics (``docs/algorithm.md``, "Learning check"). Not in the paper; ``False`` is the
+        paper's target. Needs a reward bounded above (no positive penalty weight).
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -111,6 +116,7 @@ class IRP(DDPG):
         compile_targets: bool = True,
         rollout_dtype: str = "float32",
         replan_period: float | None = None,
+        clip_bootstrap: bool = True,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -146,6 +152,7 @@ class IRP(DDPG):
         self.compile_targets = compile_targets
         self.rollout_dtype = rollout_dtype
         self.replan_period = replan_period
+        self.clip_bootstrap = clip_bootstrap
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
         #: the divergence warning of ``train()`` was given (once per model)
@@ -184,6 +191,13 @@ class IRP(DDPG):
             raise ValueError(f"uncertainty must be a bool, got {self.uncertainty!r}")
         self.horizon_steps = horizon_steps_from_seconds(self.horizon, spec)
         self.replan_steps = self._replan_steps(spec)
+        if not isinstance(self.clip_bootstrap, (bool, np.bool_)):
+            raise ValueError(f"clip_bootstrap must be a bool, got {self.clip_bootstrap!r}")
+        if self.clip_bootstrap and max_return(spec, self.gamma) is None:
+            raise ValueError(
+                "clip_bootstrap=True clips Q' at the largest return r_max / (1 - gamma), but this reward is unbounded "
+                "above (a positive penalty weight, or gamma >= 1): use clip_bootstrap=False"
+            )
         if self.uncertainty and not spec.inflate_observation:
             raise ValueError(
                 "IRP(uncertainty=True) needs observations with Minkowski-inflated sizes: turn the env's `uncertainty` "
@@ -260,6 +274,7 @@ class IRP(DDPG):
             compile=bool(self.compile_targets),
             rollout_dtype=self.rollout_dtype,
             replan_steps=self.replan_steps,
+            value_max=max_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
@@ -358,7 +373,7 @@ class IRP(DDPG):
         assert self._target_builder is not None
 
         actor_losses, critic_losses = [], []
-        target_means, target_maxes, predicted_means, collision_fracs, offroad_fracs = [], [], [], [], []
+        target_means, target_maxes, predicted_means, collision_fracs, offroad_fracs, clipped_fracs = [], [], [], [], [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -396,6 +411,7 @@ class IRP(DDPG):
             predicted_means.append((out.predicted_return.sum() / n_valid).item())
             collision_fracs.append(out.ended_collision.sum().item() / n_valid)
             offroad_fracs.append(out.ended_offroad.sum().item() / n_valid)
+            clipped_fracs.append(out.clipped.sum().item() / n_valid)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if len(actor_losses) > 0:
@@ -407,6 +423,8 @@ class IRP(DDPG):
         self.logger.record("train/predicted_return_mean", np.mean(predicted_means))
         self.logger.record("train/predicted_collision_frac", np.mean(collision_fracs))
         self.logger.record("train/predicted_offroad_frac", np.mean(offroad_fracs))
+        if self.clip_bootstrap:
+            self.logger.record("train/bootstrap_clipped_frac", np.mean(clipped_fracs))
 
     def _warn_if_diverging(self, target_max: float) -> None:
         """Warn (once per model) when a critic target exceeds the largest return the reward can pay
@@ -427,7 +445,7 @@ class IRP(DDPG):
             warnings.warn(
                 f"IRP: a critic target ({target_max:.3g}) exceeds the largest achievable return "
                 f"r_max / (1 - gamma) = {bound:.3g} by more than {100 * self.divergence_slack:.0f}%: "
-                "the critic is diverging. Clipped double Q "
+                "the critic is diverging. clip_bootstrap=True, clipped double Q "
                 "(policy_kwargs=dict(n_critics=2)) or a lower learning rate usually cure it; see docs/algorithm.md.",
                 stacklevel=2,
             )

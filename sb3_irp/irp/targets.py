@@ -18,6 +18,10 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
   where ``alive_k`` says no predicted collision/off-road happened in ``R_1 .. R_{k-1}``: the
   terminating step's reward (the collision penalty) is counted, nothing after it, no bootstrap.
   A real terminal at ``t`` (``dones``, timeouts already removed by the buffer) gives ``y = r_t``.
+* With ``value_max`` (``IRP(clip_bootstrap=True)``, the default), ``Q'(o_{H'}, pi'(o_{H'}))`` is clipped
+  from above at ``value_max = r_max / (1 - gamma)``, the largest return the reward can pay (as HER clips
+  its targets to the returns its reward allows). No true value exceeds it, so the clip only ever removes
+  the critic's extrapolation error; with rewards ``<= r_max`` it bounds ``y`` by ``value_max`` too.
 * UP: ego and others at step ``k`` are Minkowski-inflated with the propagated covariances
   ``Sigma_k`` (``WorldSpec.covariances()[.][k]``) both in the observation ``o_k`` fed to the
   networks and in the collision check of ``g``.
@@ -60,6 +64,7 @@ class TargetOutput(NamedTuple):
     valid: th.Tensor  # bool: the real transition was not terminal (a predicted rollout was used)
     obs_h: th.Tensor  # [B, obs_dim] the observation o_{H'} the bootstrap is evaluated at (for diagnostics)
     ego_h: th.Tensor  # [B, 9] the predicted ego at H' (Minkowski-inflated l, w under UP)
+    clipped: th.Tensor  # bool: the bootstrap value Q'(o_H', .) was above value_max and was clipped
 
 
 def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
@@ -120,6 +125,8 @@ class TargetBuilder:
         actions differ by ~1e-2). The bootstrap ``Q'(o_H', pi'(o_H'))`` and RP stay float32.
     :param replan_steps: IRP only: the target actor re-plans every ``replan_steps`` predicted steps
         (``1``, the default, is the paper's IRP: every step); ``1 <= replan_steps <= horizon_steps``
+    :param value_max: upper clip of the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` (``None``: no clip);
+        :func:`sb3_irp.irp.irp.max_return` gives the reward's bound ``r_max / (1 - gamma)``
     """
 
     def __init__(
@@ -134,6 +141,7 @@ class TargetBuilder:
         compile: bool = False,
         rollout_dtype: str = "float32",
         replan_steps: int = 1,
+        value_max: float | None = None,
     ):
         if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
@@ -151,6 +159,9 @@ class TargetBuilder:
         ):
             raise ValueError(f"replan_steps must be an int in [1, horizon_steps={self.horizon_steps}], got {replan_steps!r}")
         self.replan_steps = int(replan_steps)
+        if value_max is not None and not np.isfinite(float(value_max)):
+            raise ValueError(f"value_max must be a finite number or None, got {value_max!r}")
+        self.value_max = None if value_max is None else float(value_max)
         self.device = th.device(device)
         self.dtype = dtype
         h = self.horizon_steps
@@ -244,6 +255,11 @@ class TargetBuilder:
         h = self.horizon_steps
         net_dtype = next(actor.parameters()).dtype
         q_h = self._q(actor, critic, obs_h.to(net_dtype)).to(r0.dtype)
+        if self.value_max is None:
+            clipped = th.zeros_like(done)
+        else:
+            clipped = q_h > self.value_max
+            q_h = q_h.clamp(max=self.value_max)
         if h > 1:
             rew, collided, offroad = reward(
                 egos[:, 1:h], egos[:, 2 : h + 1], others[:, 2 : h + 1], mask[:, None], road[:, None], self.spec
@@ -266,7 +282,16 @@ class TargetBuilder:
         valid = ~done
         bootstrap = th.where(boot_alive & valid, self.bootstrap_discount * q_h, zero)
         predicted = th.where(done, zero, predicted)
-        return r0 + predicted + bootstrap, predicted, bootstrap, ended_collision & valid, ended_offroad & valid, valid
+        clipped = clipped & boot_alive & valid
+        return (
+            r0 + predicted + bootstrap,
+            predicted,
+            bootstrap,
+            ended_collision & valid,
+            ended_offroad & valid,
+            valid,
+            clipped,
+        )
 
     # ------------------------------------------------------------------ main
     def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
@@ -296,7 +321,7 @@ class TargetBuilder:
             egos, obs_h = th.stack(seen_list, dim=1), obs  # [B, H'+1, 9]
         r0 = samples.rewards[:, 0].to(dtype)
         done = samples.dones[:, 0] > 0.5
-        target, predicted, bootstrap, ended_collision, ended_offroad, valid = fn["epilogue"](
+        target, predicted, bootstrap, ended_collision, ended_offroad, valid, clipped = fn["epilogue"](
             actor_target, critic_target, obs_h, egos, others, mask, road, r0, done
         )
         return TargetOutput(
@@ -308,6 +333,7 @@ class TargetBuilder:
             valid=valid,
             obs_h=obs_h,
             ego_h=egos[:, -1],
+            clipped=clipped,
         )
 
 
@@ -321,6 +347,7 @@ def compute_targets(
     uncertainty: bool = False,
     horizon_steps: int | None = None,
     dtype: th.dtype = th.float32,
+    value_max: float | None = None,
 ) -> TargetOutput:
     """Functional form of :class:`TargetBuilder` (eager; builds the constants on every call)."""
     builder = TargetBuilder(
@@ -331,5 +358,6 @@ def compute_targets(
         spec.prediction_steps if horizon_steps is None else horizon_steps,
         device=samples.ego.device,
         dtype=dtype,
+        value_max=value_max,
     )
     return builder(samples, actor_target, critic_target)
