@@ -96,3 +96,22 @@ def test_scenario_1_is_solvable_by_a_rule(capsys):
     rates = json.loads(capsys.readouterr().out.splitlines()[0])
     assert rates["is_success"] >= 0.7 and rates["off_lane_at_goal"] == 0.0
     assert sum(rates.values()) == pytest.approx(1.0)
+
+
+def test_prediction_error_script_irp_predicts_the_exact_closed_loop(tmp_path, capsys):
+    """Perfect tracking, no noise, static obstacles: IRP's predicted rewards along every horizon equal
+    the rewards the env then paid (the policy re-plans every step in both), and its ego at ``H'`` is the
+    env's; RP, which holds ``a_t``'s plan, is off by metres. With noise IRP is no longer exact."""
+    script = load_script("prediction_error.py")
+    out = script.main(["--untrained", "--episodes", "2", "--config", json.dumps(EXACT), "--json", str(tmp_path / "e.json")])
+    assert out["steps"] > 50 and json.loads((tmp_path / "e.json").read_text())["steps"] == out["steps"]
+    irp, rp = out["irp"], out["rp"]
+    assert irp["mean_abs_error"] < 1e-4 and irp["ego_position_error_at_h_m"] < 1e-3
+    assert irp["crash_agreement"] == 1.0
+    assert rp["ego_position_error_at_h_m"] > 0.3 and rp["mean_abs_error"] > 100 * irp["mean_abs_error"]
+    noisy = script.main(["--untrained", "--episodes", "1"])
+    assert noisy["irp"]["ego_position_error_at_h_m"] > 1e-2
+    with pytest.raises(SystemExit, match="not both"):
+        script.main(["model.zip", "--untrained"])
+    with pytest.raises(SystemExit, match="goal-action"):
+        script.main(["--untrained", "--config", json.dumps({"action": "control"})])

@@ -1,0 +1,204 @@
+"""How well do RP and IRP predict the rewards the env then pays? (the premise of the paper's IRP, Sec. 3.3)
+
+    python scripts/prediction_error.py MODEL.zip                  # env config from the model's run folder
+    python scripts/prediction_error.py MODEL.zip --config '{"policy_frequency": 5}' --episodes 20
+    python scripts/prediction_error.py --untrained --env irp-traffic-v0
+
+The paper's argument for IRP: the AV re-plans every step, so RP's rewards, predicted along the plan of
+``a_t`` held for the whole horizon, are not the rewards the AV is then paid; IRP's, predicted by
+re-planning with the policy every step, are. This script measures both on closed-loop episodes.
+
+It drives the policy deterministically in the env (re-planning every policy step, tracked, with the
+env's noise), records the world at every step and the rewards paid, and for every step ``t`` whose
+next ``H'`` steps lie inside the episode (or whose episode terminated within them) predicts
+``P_t = sum_{k=1}^{H'-1} gamma^k R_{t+k}`` with the targets' own code (:class:`TargetBuilder`, RP and
+IRP), the model's actor standing in for the target actor. It compares ``P_t`` with the realized
+``G_t = sum_{k=1}^{H'-1} gamma^k r_{t+k}`` (a real termination ends it, as a predicted one ends
+``P_t``). Steps whose horizon reaches past a goal or time-limit truncation are left out: the
+prediction drives on, the episode does not. Printed per method: mean ``P - G``, mean ``|P - G|``,
+the ego's position error at ``H'`` (m), and how the predicted crash (collision or off-road within
+the horizon) agrees with the real one. ``--json`` writes the same numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.vec_env import DummyVecEnv
+from tqdm import tqdm
+
+import envs  # noqa: F401  (registers the gymnasium ids)
+from sb3_irp import IRP
+from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBufferSamples
+from sb3_irp.irp.targets import TargetBuilder, horizon_steps_from_seconds
+from sb3_irp.world.layout import EGO_D, EGO_S, WorldSpec
+
+
+def run_episode(model: Any, env: gym.Env, seed: int) -> dict[str, Any]:
+    """Deterministic closed-loop episode: worlds ``[T]`` (of ``s_t``), actions, rewards, end flags."""
+    obs, info = env.reset(seed=seed)
+    worlds, actions, rewards = [], [], []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        worlds.append(info["world"])
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, info = env.step(action)
+        actions.append(np.asarray(action, dtype=np.float32))
+        rewards.append(float(reward))
+    return {
+        "worlds": worlds,
+        "last_world": info["world"],
+        "actions": np.stack(actions),
+        "rewards": np.asarray(rewards),
+        "terminated": bool(terminated),
+    }
+
+
+def horizon_rows(episode: dict[str, Any], h: int, gamma: float) -> dict[str, np.ndarray]:
+    """The steps ``t`` with a complete horizon, their realized ``G_t``, real crash flag and ego at ``t+H'``."""
+    rewards, n = episode["rewards"], len(episode["rewards"])
+    worlds = [*episode["worlds"], episode["last_world"]]  # worlds[j] is s_j, j = 0 .. n
+    rows, realized, crashed, ego_h = [], [], [], []
+    for t in range(n - 1 if episode["terminated"] else n):  # a terminal step t is not predicted (y_t = r_t)
+        end = t + h  # the horizon covers the steps t .. t+H'-1, i.e. s_t .. s_{t+H'}
+        if end > n and not episode["terminated"]:
+            continue  # truncation inside the horizon
+        last = min(end, n)  # rewards r_{t+1} .. r_{last-1}
+        ks = np.arange(1, last - t)
+        realized.append(float(np.sum(gamma**ks * rewards[t + ks])))
+        crashed.append(end >= n and episode["terminated"])
+        ego_h.append(worlds[end][WORLD_KEYS[0]] if end <= n else np.full(9, np.nan))
+        rows.append(t)
+    return {
+        "t": np.asarray(rows, dtype=np.int64),
+        "realized": np.asarray(realized),
+        "crashed": np.asarray(crashed, dtype=bool),
+        "ego_h": np.asarray(ego_h, dtype=np.float64).reshape(-1, 9),
+    }
+
+
+def samples_of(episode: dict[str, Any], rows: np.ndarray, device: th.device) -> WorldReplayBufferSamples:
+    """The world of ``s_t`` for the given steps in the buffer's sample layout (one env)."""
+
+    def tensor(x: np.ndarray) -> th.Tensor:
+        return th.as_tensor(np.asarray(x, dtype=np.float32), device=device)
+
+    world = {k: np.stack([episode["worlds"][t][k] for t in rows]) for k in WORLD_KEYS}
+    n = len(rows)
+    zeros = tensor(np.zeros((n, 1)))
+    return WorldReplayBufferSamples(
+        observations=zeros,
+        actions=tensor(episode["actions"][rows]),
+        next_observations=zeros,
+        dones=zeros,  # the real step t is not terminal for the prediction (its reward is not compared)
+        rewards=tensor(episode["rewards"][rows][:, None]),
+        ego=tensor(world["ego"]),
+        others=tensor(world["others"]),
+        mask=tensor(world["mask"]),
+        road=tensor(world["road"]),
+    )
+
+
+def compare(model: Any, spec: WorldSpec, episodes: list[dict[str, Any]], horizon: float, uncertainty: bool) -> dict:
+    h = horizon_steps_from_seconds(horizon, spec)
+    gamma = float(model.gamma)
+    builders = {p: TargetBuilder(spec, gamma, p, uncertainty, h, device=model.device) for p in ("rp", "irp")}
+    out: dict[str, Any] = {"horizon_steps": h, "gamma": gamma}
+    per = {p: {"err": [], "pos": [], "pred_crash": []} for p in builders}
+    realized, crashed = [], []
+    for ep in episodes:
+        rows = horizon_rows(ep, h, gamma)
+        if len(rows["t"]) == 0:
+            continue
+        samples = samples_of(ep, rows["t"], model.device)
+        realized.append(rows["realized"])
+        crashed.append(rows["crashed"])
+        for p, builder in builders.items():
+            with th.no_grad():
+                res = builder(samples, model.actor, model.critic)
+            pred = res.predicted_return.double().cpu().numpy()
+            per[p]["err"].append(pred - rows["realized"])
+            dpos = res.ego_h.double().cpu().numpy()[:, [EGO_S, EGO_D]] - rows["ego_h"][:, [EGO_S, EGO_D]]
+            per[p]["pos"].append(np.hypot(dpos[:, 0], dpos[:, 1]))
+            per[p]["pred_crash"].append((res.ended_collision | res.ended_offroad).cpu().numpy())
+    if not realized:
+        raise SystemExit("no step with a complete horizon: run more or longer episodes, or a shorter --horizon")
+    real_crash = np.concatenate(crashed)
+    out["steps"] = int(real_crash.size)
+    out["realized_mean"] = float(np.concatenate(realized).mean())
+    out["real_crash_frac"] = float(real_crash.mean())
+    for p, d in per.items():
+        err, pos, pc = (np.concatenate(d[k]) for k in ("err", "pos", "pred_crash"))
+        ok = ~np.isnan(pos)  # the ego at t+H' exists (not past a termination)
+        out[p] = {
+            "mean_error": float(err.mean()),
+            "mean_abs_error": float(np.abs(err).mean()),
+            "ego_position_error_at_h_m": float(pos[ok].mean()) if ok.any() else None,
+            "predicted_crash_frac": float(pc.mean()),
+            "crash_agreement": float((pc == real_crash).mean()),
+            "missed_crashes": int((real_crash & ~pc).sum()),
+            "false_crashes": int((~real_crash & pc).sum()),
+        }
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("model", nargs="?", help="a saved IRP / DDPG (goal action) model .zip")
+    p.add_argument("--untrained", action="store_true", help="a freshly initialised IRP policy instead of a model")
+    p.add_argument("--env", default=None, help="gymnasium id (default: the model's, else irp-obstacles-v0)")
+    p.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=1000, help="first episode seed")
+    p.add_argument("--horizon", type=float, default=3.0, help="prediction horizon (s)")
+    p.add_argument("--json", default=None, help="also write the numbers here")
+    return p
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = build_parser().parse_args(argv)
+    if bool(args.model) == bool(args.untrained):
+        raise SystemExit("pass a MODEL.zip or --untrained (not both)")
+    env_kwargs: dict[str, Any] = {}
+    env_id, algo = args.env, None
+    if args.model:
+        from sb3_irp.evaluate import training_env_kwargs
+        from sb3_irp.zoo.meta import model_identity
+
+        algo, saved_env = model_identity(args.model)
+        env_id = env_id or saved_env
+        env_kwargs = training_env_kwargs(args.model)
+    env_id = env_id or "irp-obstacles-v0"
+    config = {**env_kwargs.get("config", {}), **args.config}
+    if config.get("action", "goal") != "goal":
+        raise SystemExit("RP/IRP predictions need a goal-action policy (env config action='goal')")
+    env = gym.make(env_id, config=config)
+    spec = env.unwrapped.world_spec
+    if args.untrained:
+        venv = DummyVecEnv([lambda: gym.make(env_id, config=config)])
+        model = IRP("MlpPolicy", venv, buffer_size=1, seed=args.seed, compile_targets=False)
+    else:
+        from sb3_irp.evaluate import load_model
+        from sb3_irp.zoo import register
+        from sb3_irp.zoo.cli import check_algo
+
+        register(require_envs=False)
+        cls = check_algo(algo) if algo else IRP  # a zoo model, or an IRP saved by check_learning.py --save
+        model = load_model(cls, args.model, DummyVecEnv([lambda: gym.make(env_id, config=config)]), "cpu")
+    episodes = [run_episode(model, env, args.seed + i) for i in tqdm(range(args.episodes), desc="episodes", unit="ep")]
+    out = {"env": env_id, "config": config, "episodes": args.episodes, "seed": args.seed}
+    out.update(compare(model, spec, episodes, args.horizon, bool(spec.inflate_observation)))
+    print(json.dumps(out, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return out
+
+
+if __name__ == "__main__":
+    main()
