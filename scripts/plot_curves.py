@@ -8,6 +8,10 @@ at each grid step the statistics use the seeds whose curve covers it.
 
     python scripts/plot_curves.py logs -o results/curves.png               # rollout/* (training episodes)
     python scripts/plot_curves.py logs -o results/curves_eval.png --family eval
+    python scripts/plot_curves.py logs -o results/critic.png --tags train/critic_abs_error train/target_mean
+
+``--tags`` plots any logged scalars instead of the paper's three (one column each; IRP models log
+``train/critic_error`` and ``train/critic_abs_error``, the critic's error against realized returns).
 """
 
 from __future__ import annotations
@@ -65,7 +69,13 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 200):
         return grid, np.nanmean(stack, 0), np.nanstd(stack, 0), np.nanmin(stack, 0), np.nanmax(stack, 0)
 
 
-def plot(runs, family: str, smooth: float, band: str, output: str, dpi: int) -> str:
+def paper_columns(family: str) -> list[tuple[str, str, bool]]:
+    """``(tag, title, is_a_rate)`` of the paper's three metrics in ``family``."""
+    return [(tag(family, m), METRIC_LABELS[m], m != "avg_reward_per_step") for m in METRICS]
+
+
+def plot(runs, columns: list[tuple[str, str, bool]], title: str, smooth: float, band: str, output: str, dpi: int) -> str:
+    """One row per scenario, one column per ``(tag, title, is_a_rate)`` (rates get the y range [0, 1])."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -73,16 +83,16 @@ def plot(runs, family: str, smooth: float, band: str, output: str, dpi: int) -> 
 
     groups = group(runs)
     envs = ordered({env for env, _ in groups}, SCENARIOS)
-    fig, axes = plt.subplots(len(envs), len(METRICS), figsize=(4.2 * len(METRICS), 2.8 * len(envs)), squeeze=False)
+    fig, axes = plt.subplots(len(envs), len(columns), figsize=(4.2 * len(columns), 2.8 * len(envs)), squeeze=False)
     handles = {}
     for row, env in enumerate(envs):
-        for col, metric in enumerate(METRICS):
+        for col, (name, label, is_rate) in enumerate(columns):
             ax = axes[row][col]
             for algo in ordered({a for e, a in groups if e == env}, ZOO_ALGOS):
                 members = groups[(env, algo)]
                 curves = []
                 for run in members:
-                    steps, values = run.series(tag(family, metric))
+                    steps, values = run.series(name)
                     curves.append((steps.astype(np.float64), ema(values, smooth)))
                 agg = aggregate(curves)
                 if agg is None:
@@ -95,11 +105,11 @@ def plot(runs, family: str, smooth: float, band: str, output: str, dpi: int) -> 
                     low, high = (mean - std, mean + std) if band == "std" else (vmin, vmax)
                     ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.2, lw=0)
                 handles[algo] = line
-            if metric != "avg_reward_per_step":
+            if is_rate:
                 ax.set_ylim(-0.03, 1.03)
             ax.grid(alpha=0.3)
             if row == 0:
-                ax.set_title(METRIC_LABELS[metric])
+                ax.set_title(label)
             if col == 0:
                 ax.set_ylabel(scenario_label(env), fontsize=9)
             if row == len(envs) - 1:
@@ -114,7 +124,7 @@ def plot(runs, family: str, smooth: float, band: str, output: str, dpi: int) -> 
         frameon=False,
         bbox_to_anchor=(0.5, 0.0),
     )
-    fig.suptitle(f"{family}/* during training ({band_text}" + (f", EMA {smooth}" if smooth > 0 else "") + ")", fontsize=11)
+    fig.suptitle(f"{title} during training ({band_text}" + (f", EMA {smooth}" if smooth > 0 else "") + ")", fontsize=11)
     fig.tight_layout(rect=(0, 0.05, 1, 0.97))
     Path(output).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(output, dpi=dpi)
@@ -131,16 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--band", choices=("std", "minmax", "none"), default="std", help="band across seeds")
     p.add_argument("--algos", nargs="+", default=None, help="only these algorithms")
     p.add_argument("--envs", nargs="+", default=None, help="only these scenarios")
+    p.add_argument("--tags", nargs="+", default=None, help="plot these scalar tags instead (e.g. train/critic_abs_error)")
     p.add_argument("--dpi", type=int, default=120)
     args = p.parse_args(argv)
     if not 0.0 <= args.smooth < 1.0:
         p.error("--smooth must be in [0, 1)")
-    runs = load_runs(args.logdirs, tags=[tag(args.family, m) for m in METRICS], algos=args.algos, envs=args.envs)
-    runs = [r for r in runs if any(r.series(tag(args.family, m))[1].size for m in METRICS)]
+    if args.tags:
+        columns, title = [(t, t, False) for t in args.tags], ", ".join(args.tags)
+    else:
+        columns, title = paper_columns(args.family), f"{args.family}/*"
+    names = [c[0] for c in columns]
+    runs = load_runs(args.logdirs, tags=names, algos=args.algos, envs=args.envs)
+    runs = [r for r in runs if any(r.series(n)[1].size for n in names)]
     if not runs:
-        print(f"plot_curves.py: error: no {args.family}/* curves under {', '.join(args.logdirs)}", file=sys.stderr)
+        print(f"plot_curves.py: error: no {title} curves under {', '.join(args.logdirs)}", file=sys.stderr)
         return 2
-    out = plot(runs, args.family, args.smooth, args.band, args.output, args.dpi)
+    out = plot(runs, columns, title, args.smooth, args.band, args.output, args.dpi)
     print(f"wrote {out} ({len(runs)} runs)")
     return 0
 

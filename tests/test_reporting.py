@@ -139,6 +139,19 @@ def test_plot_curves(logs, tmp_path, family):
     assert image.shape[0] > 500 and image.shape[1] > 900 and image.std() > 0.01
 
 
+def test_plot_curves_of_any_logged_tags(logs, tmp_path, capsys):
+    """``--tags``: one column per scalar; runs without the tag are left out, an unknown tag is an error."""
+    import matplotlib.image as mpimg
+
+    out = tmp_path / "losses.png"
+    stdout = script("plot_curves.py", str(logs), "-o", str(out), "--tags", "train/critic_loss", "--envs", "irp-obstacles-v0")
+    assert "(3 runs)" in stdout  # the three scenario-1 runs
+    image = mpimg.imread(out)
+    assert image.shape[1] < 900 and image.std() > 0.01  # one column, not blank
+    assert load_script("plot_curves.py").main([str(logs), "-o", str(out), "--tags", "train/no_such_tag"]) == 2
+    assert "no train/no_such_tag curves under" in capsys.readouterr().err
+
+
 def test_reporting_errors_on_empty_folder(tmp_path, capsys):
     assert load_script("plot_curves.py").main([str(tmp_path)]) == 2
     assert "no rollout/* curves under" in capsys.readouterr().err
