@@ -59,7 +59,7 @@ def test_zoo_configs_fair_and_complete():
     """Every method has a section per scenario, and all share every common value but what the paper varies."""
     loaded = {algo: yaml.safe_load((config_dir() / f"{algo}.yml").read_text()) for algo in ZOO_ALGOS}
     varied = {"env_kwargs"}  # action type and uncertainty flag, checked below
-    irp_only = {"horizon"}
+    irp_only = {"horizon", "clip_bootstrap"}
     reference = loaded["irp_up"][SCENARIOS[0]]
     assert reference["policy_kwargs"] == "dict(net_arch=[400, 300], n_critics=2)" and reference["gamma"] == 0.99
     assert reference["noise_type"] == "normal"
@@ -68,7 +68,10 @@ def test_zoo_configs_fair_and_complete():
         for env, hp in sections.items():
             shared = {k: v for k, v in hp.items() if k not in varied | irp_only}
             assert shared == {k: v for k, v in reference.items() if k not in varied | irp_only}, (algo, env)
-            assert ("horizon" in hp) == (algo in ("rp", "irp", "irp_up"))
+            for key in irp_only:
+                assert (key in hp) == (algo in ("rp", "irp", "irp_up")), (algo, env, key)
+            if "clip_bootstrap" in hp:
+                assert hp["clip_bootstrap"] is True and hp["horizon"] == reference["horizon"], (algo, env)
             config = hp["env_kwargs"]["config"]
             assert config == {
                 "action": "control" if algo == "ddpg_control" else "goal",

@@ -3,7 +3,7 @@
 # Read by `python -m sb3_irp.train --algo ddpg --env <id>` (default -conf; any cwd).
 #
 # Fairness: the five files ddpg_control.yml, ddpg.yml, rp.yml, irp.yml, irp_up.yml hold the same values
-# for every shared key (tests/test_zoo_configs.py checks it). They differ only where the paper varies the
+# for every shared key (tests/test_zoo.py checks it). They differ only where the paper varies the
 # method: the env's action type (control for baseline 1, trajectory goal otherwise), the prediction
 # (none / RP / IRP: the algorithm class, see sb3_irp/zoo/algos.py) and uncertainty propagation (the
 # IRP class's `uncertainty` and the env's `uncertainty` config, which inflates l, w in the observation).

@@ -3,11 +3,12 @@
 # Read by `python -m sb3_irp.train --algo rp --env <id>` (default -conf; any cwd).
 #
 # Fairness: the five files ddpg_control.yml, ddpg.yml, rp.yml, irp.yml, irp_up.yml hold the same values
-# for every shared key (tests/test_zoo_configs.py checks it). They differ only where the paper varies the
+# for every shared key (tests/test_zoo.py checks it). They differ only where the paper varies the
 # method: the env's action type (control for baseline 1, trajectory goal otherwise), the prediction
 # (none / RP / IRP: the algorithm class, see sb3_irp/zoo/algos.py) and uncertainty propagation (the
 # IRP class's `uncertainty` and the env's `uncertainty` config, which inflates l, w in the observation).
-# `horizon` exists only for the three reward-prediction methods (plain DDPG has no prediction).
+# `horizon` and `clip_bootstrap` exist only for the three reward-prediction methods (plain DDPG has no
+# prediction).
 # The paper gives no hyperparameters besides DDPG itself; the values below are explained inline.
 
 # scenario 1: lane following with static obstacles
@@ -41,6 +42,11 @@ irp-obstacles-v0: &defaults
   noise_std: 0.2
   # prediction horizon of RP/IRP/IRP+UP in seconds: the env's 3 s of predicted trajectories (30 steps)
   horizon: 3.0
+  # clip the bootstrap value Q'(o_H') at r_max / (1 - gamma), the largest return the reward pays (not in
+  # the paper; IRP's default): two critics alone still let these model-based targets diverge
+  # (docs/algorithm.md, "Learning check", 3). The baselines bootstrap at real next states with SB3's
+  # DDPG, which has no such clip. -params clip_bootstrap:False gives the paper's target
+  clip_bootstrap: true
   env_kwargs:
     config:
       # trajectory goal (T, d, s, s_dot), planned with Werling quintics
