@@ -8,8 +8,9 @@ Prints the success / collision / off-road / time-out / "reached the goal outside
 tolerance" rates and the mean return of the deterministic policy over ``--episodes`` evaluation
 episodes before and after training (same seeds), and exits 1 if training did not improve the success
 rate by at least ``--margin``. Two critics with the minimum as bootstrap by default (``--n-critics 1``
-is plain DDPG, whose targets diverged in these runs). ``--noise-type ou`` explores with temporally
-correlated noise.
+is plain DDPG, whose targets diverged in these runs), and the bootstrap clipped at ``r_max / (1 -
+gamma)`` (IRP's default; ``--no-clip-bootstrap`` for the paper's target). ``--noise-type ou`` explores
+with temporally correlated noise.
 
 Measured on this project's CPU (20 evaluation episodes, defaults, 30k steps, seeds 0-1; the untrained
 policy collides in 85-100 % of the episodes): neither RP nor IRP passes. With the default weights both
