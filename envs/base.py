@@ -34,7 +34,12 @@ from the bicycle's instantaneous accelerations would feed tracking transients ba
 Perfect-tracking mode re-plans from the previous plan's state at
 ``dt`` (which *is* the true state): re-planning from a measured state would lose ``d_ddot``
 (the design notes on re-planning). The goal is anchored at the same start state, so an action means the
-same manoeuvre relative to where the plan starts.
+same manoeuvre relative to where the plan starts. In tracked mode the world's ego
+(``info["world"]["ego"]``, hence the observation and what a learner stores) *is* this planning start
+state, so ``plan(world ego, goal(a))`` is the plan the env executes for ``a``. Before, the world carried
+the bicycle's accelerations: an aggressive policy then saw accelerations 10-17 m/s^2 away from those
+its plans started from, and the learner's predicted plans were not the executed ones. The reward
+is still paid on the true car's state.
 
 **Collisions** are those of the world model (oriented boxes at policy steps, as the learner sees
 them; an overlap that begins and ends between two policy steps is not detected). The ego is not
@@ -663,6 +668,9 @@ class IRPEnv(AbstractEnv):
         ego = self._true_ego.copy()
         ego[[EGO_S, EGO_D, EGO_HEADING, EGO_S_DOT, EGO_D_DOT]] += noise.standard_normal(5) * self._ego_noise_std
         self._perceived_ego = ego
+        if self.config["action"] == "goal" and not self.config["perfect_tracking"]:
+            # the world's ego is the state the next plan starts from (perceived position, the plan's derivatives)
+            ego = self._planning_start()
         n = true_others.shape[0]
         others = np.zeros((k_slots, h + 1, OTHER_DIM), dtype=np.float32)
         mask = np.zeros(k_slots, dtype=np.float32)

@@ -348,6 +348,30 @@ def test_tracked_mode_follows_the_plan():
     assert perfect[29, L.EGO_D] == pytest.approx(1.5, abs=0.1) and abs(perfect[-1, L.EGO_D]) < 0.1
 
 
+def test_tracked_world_ego_is_the_planning_start():
+    """Tracked mode, with noise and random (often infeasible) goals: the plan the env executes for ``a`` is
+    ``plan(world ego, goal(a))`` from the world it reported before the step, although the car's own
+    accelerations (``_true_ego``) are far from the plan's."""
+    env = make("irp-obstacles-v0", obstacles_count=0)
+    spec = env.world_spec
+    rng = np.random.default_rng(0)
+    _, info = env.reset(seed=3)
+    taus = np.linspace(0.0, 1.0, 11)
+    gaps, checked = [], 0
+    for _ in range(40):
+        ego = info["world"]["ego"].astype(np.float64)
+        a = rng.uniform(-1.0, 1.0, 4)
+        expected = advance(ego, plan(ego, goal_from_action(a, ego, spec)), taus)
+        _, _, term, trunc, info = env.step(a)
+        executed = advance(ego, env._plan, taus)
+        np.testing.assert_allclose(executed[:, :6], expected[:, :6], rtol=1e-5, atol=2e-3)
+        gaps.append(abs(env._true_ego[L.EGO_S_DDOT] - info["world"]["ego"][L.EGO_S_DDOT]))
+        checked += 1
+        if term or trunc:
+            break
+    assert checked >= 20 and max(gaps) > 1.0  # the world does not carry the bicycle's accelerations
+
+
 def test_control_action_semantics_and_no_reversing():
     env = make("irp-traffic-v0", action="control", traffic_count=0, **ZERO_NOISE)
     env.reset(seed=0)
