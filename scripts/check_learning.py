@@ -12,11 +12,11 @@ is plain DDPG, whose targets diverged in these runs), and the bootstrap clipped 
 gamma)`` (IRP's default; ``--no-clip-bootstrap`` for the paper's target). ``--noise-type ou`` explores
 with temporally correlated noise.
 
-Measured on this project's CPU (20 evaluation episodes, defaults, 30k steps, seeds 0-1; the untrained
-policy collides in 85-100 % of the episodes): neither RP nor IRP passes. With the default weights both
-still collide; with ``lambda_d = -0.02`` RP avoids every obstacle but stays in the other lane. Details,
-diagnostics and every run: ``docs/algorithm.md`` ("Learning check"), logs in
-``results/scenario1/learning_check/``.
+Measured on this project's CPU (20 evaluation episodes; the untrained policy collides in 85-100 % of
+the episodes): with the default weights neither RP nor IRP passes at 30k or 100k steps (seeds 0-1).
+With ``--config '{"reward": {"d": -0.05}}'`` RP passes at 30k steps on seeds 0 and 1 (0.40, 0.90), not
+on seed 2; IRP reaches 0.15. Details, diagnostics and every run: ``docs/algorithm.md`` ("Learning
+check"), logs in ``results/scenario1/learning_check/``.
 """
 
 from __future__ import annotations
