@@ -36,10 +36,9 @@ Perfect-tracking mode re-plans from the previous plan's state at
 (the design notes on re-planning). The goal is anchored at the same start state, so an action means the
 same manoeuvre relative to where the plan starts. In tracked mode the world's ego
 (``info["world"]["ego"]``, hence the observation and what a learner stores) *is* this planning start
-state, so ``plan(world ego, goal(a))`` is the plan the env executes for ``a``. Before, the world carried
-the bicycle's accelerations: an aggressive policy then saw accelerations 10-17 m/s^2 away from those
-its plans started from, and the learner's predicted plans were not the executed ones. The reward
-is still paid on the true car's state.
+state, so ``plan(world ego, goal(a))`` is the plan the env executes for ``a`` (with the bicycle's
+accelerations there, an aggressive policy's world was 10-17 m/s^2 away from its plans' start:
+``docs/algorithm.md``, "Learning check", 7). The reward is paid on the true car's state.
 
 **Collisions** are those of the world model (oriented boxes at policy steps, as the learner sees
 them; an overlap that begins and ends between two policy steps is not detected). The ego is not
