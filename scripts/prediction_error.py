@@ -178,9 +178,9 @@ def main(argv: list[str] | None = None) -> dict:
     if config.get("action", "goal") != "goal":
         raise SystemExit("RP/IRP predictions need a goal-action policy (env config action='goal')")
     env = gym.make(env_id, config=config)
+    venv = DummyVecEnv([lambda: env])  # the models' env: the same one the episodes run in (as sb3_irp.evaluate)
     spec = env.unwrapped.world_spec
     if args.untrained:
-        venv = DummyVecEnv([lambda: gym.make(env_id, config=config)])
         model = IRP("MlpPolicy", venv, buffer_size=1, seed=args.seed, compile_targets=False)
     else:
         from sb3_irp.evaluate import load_model
@@ -189,7 +189,7 @@ def main(argv: list[str] | None = None) -> dict:
 
         register(require_envs=False)
         cls = check_algo(algo) if algo else IRP  # a zoo model, or an IRP saved by check_learning.py --save
-        model = load_model(cls, args.model, DummyVecEnv([lambda: gym.make(env_id, config=config)]), "cpu")
+        model = load_model(cls, args.model, venv, "cpu")
     episodes = [run_episode(model, env, args.seed + i) for i in tqdm(range(args.episodes), desc="episodes", unit="ep")]
     out = {"env": env_id, "config": config, "episodes": args.episodes, "seed": args.seed}
     out.update(compare(model, spec, episodes, args.horizon, bool(spec.inflate_observation)))
