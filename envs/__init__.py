@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from gymnasium.envs.registration import register, registry
 
+from sb3_irp.outcomes import OUTCOMES, episode_outcome  # re-exported: envs.OUTCOMES
+
 ENV_IDS = {
     "irp-obstacles-v0": "envs.scenarios:ObstaclesEnv",
     "irp-traffic-v0": "envs.scenarios:TrafficEnv",
@@ -19,15 +21,5 @@ for _id, _entry_point in ENV_IDS.items():
     if _id not in registry:
         # no TimeLimit wrapper: the env truncates itself after config["duration"] seconds
         register(id=_id, entry_point=_entry_point)
-
-#: the ways an episode ends, one per episode: the keys of the episode-end ``info``, and a goal reached
-#: more than the success tolerance (1.5 m) off the lane centre
-OUTCOMES = ("is_success", "is_collision", "is_offroad", "is_timeout", "off_lane_at_goal")
-
-
-def episode_outcome(info: dict) -> str:
-    """Which of :data:`OUTCOMES` an episode-end ``info`` of these envs describes."""
-    return next((key for key in OUTCOMES[:-1] if info.get(key)), OUTCOMES[-1])
-
 
 __all__ = ["ENV_IDS", "OUTCOMES", "episode_outcome"]

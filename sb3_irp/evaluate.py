@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_irp.outcomes import OUTCOMES, episode_outcome
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError, register
 from sb3_irp.zoo.cli import (
     apply_fixed_env_config,
@@ -111,33 +112,59 @@ def load_model(cls: type, path: str, vec_env: Any, device: str) -> Any:
         raise
 
 
-def run_episode(model: Any, env: Any, seed: int, deterministic: bool, frames: list | None, stride: int) -> dict[str, Any]:
+def run_episode(
+    model: Any,
+    env: Any,
+    seed: int,
+    deterministic: bool = True,
+    frames: list | None = None,
+    stride: int = 1,
+    trace: bool = False,
+) -> dict[str, Any]:
+    """One episode of ``model.predict`` on ``env`` reset with ``seed``: return, length, end flags, outcome.
+
+    ``frames`` (a list) collects ``env.render()`` every ``stride`` steps and at the end. ``trace=True``
+    also returns ``worlds`` (``info["world"]`` at every decision ``s_t``), ``last_world``, ``actions``
+    ``[T, A]`` and ``rewards`` ``[T]``, for scripts that replay an episode through the world model.
+    """
     from sb3_irp.callbacks import episode_metrics
 
-    obs, _ = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
     if frames is not None:
         frames.append(env.render())
-    total, length, done, info = 0.0, 0, False, {}
+    worlds: list[Any] = []
+    actions: list[np.ndarray] = []
+    rewards: list[float] = []
+    total, length, done = 0.0, 0, False
+    terminated = False
     while not done:
+        if trace:
+            worlds.append(info["world"])
         action, _ = model.predict(obs, deterministic=deterministic)
         obs, reward, terminated, truncated, info = env.step(action)
+        if trace:
+            actions.append(np.asarray(action, dtype=np.float32))
+            rewards.append(float(reward))
         total += float(reward)
         length += 1
         done = bool(terminated or truncated)
         if frames is not None and (length % stride == 0 or done):
             frames.append(env.render())
     values = episode_metrics({**info, "episode": {"r": total, "l": length}})
-    return {
+    out: dict[str, Any] = {
         "seed": seed,
         "return": total,
         "length": length,
         "terminated": bool(terminated),
-        "is_success": bool(info.get("is_success", False)),
-        "is_collision": bool(info.get("is_collision", False)),
-        "is_offroad": bool(info.get("is_offroad", False)),
-        "is_timeout": bool(info.get("is_timeout", False)),
+        **{key: bool(info.get(key, False)) for key in OUTCOMES[:-1]},
+        # an env that does not report how its episodes end (no ``is_timeout``) has no outcome
+        "off_lane_at_goal": "is_timeout" in info and episode_outcome(info) == OUTCOMES[-1],
+        "outcome": episode_outcome(info) if "is_timeout" in info else None,
         "avg_reward_per_step": values["avg_reward_per_step"],
     }
+    if trace:
+        out.update(worlds=worlds, last_world=info["world"], actions=np.stack(actions), rewards=np.asarray(rewards))
+    return out
 
 
 def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
@@ -151,6 +178,7 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "collision_rate": mean("is_collision"),
         "offroad_rate": mean("is_offroad"),
         "timeout_rate": mean("is_timeout"),
+        "off_lane_at_goal_rate": mean("off_lane_at_goal"),
         "avg_reward_per_step": mean("avg_reward_per_step"),
         "mean_return": mean("return"),
         "mean_length": mean("length"),
@@ -237,6 +265,7 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
         f"{algo} on {env_id}: {summary['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
         f"success {100 * summary['success_rate']:.1f}%, collision {100 * summary['collision_rate']:.1f}%, "
         f"off-road {100 * summary['offroad_rate']:.1f}%, timeout {100 * summary['timeout_rate']:.1f}%, "
+        f"goal off the lane {100 * summary['off_lane_at_goal_rate']:.1f}%, "
         f"reward/step {summary['avg_reward_per_step']:.4f}"
     )
     print(f"results: {output}")

@@ -36,23 +36,16 @@ from sb3_irp import IRP
 
 
 def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) -> dict[str, float]:
+    """Outcome rates (:data:`envs.OUTCOMES`) and mean return of ``episodes`` deterministic episodes."""
     import gymnasium as gym
 
+    from sb3_irp.evaluate import run_episode
+
     env = gym.make(env_id, config=config)
-    stats = dict.fromkeys(envs.OUTCOMES, 0)
-    returns = []
-    for i in range(episodes):
-        obs, _ = env.reset(seed=seed + i)
-        done, ret = False, 0.0
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, r, terminated, truncated, info = env.step(action)
-            ret += r
-            done = terminated or truncated
-        stats[envs.episode_outcome(info)] += 1
-        returns.append(ret)
-    out = {k: v / episodes for k, v in stats.items()}
-    out["return"] = float(np.mean(returns))
+    runs = [run_episode(model, env, seed + i) for i in range(episodes)]
+    env.close()
+    out = {k: sum(r["outcome"] == k for r in runs) / episodes for k in envs.OUTCOMES}
+    out["return"] = float(np.mean([r["return"] for r in runs]))
     return out
 
 

@@ -34,29 +34,10 @@ from tqdm import tqdm
 
 import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp import IRP
+from sb3_irp.evaluate import load_model, run_episode, training_env_kwargs
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBufferSamples
 from sb3_irp.irp.targets import TargetBuilder, horizon_steps_from_seconds
 from sb3_irp.world.layout import EGO_D, EGO_S, WorldSpec
-
-
-def run_episode(model: Any, env: gym.Env, seed: int) -> dict[str, Any]:
-    """Deterministic closed-loop episode: worlds ``[T]`` (of ``s_t``), actions, rewards, end flags."""
-    obs, info = env.reset(seed=seed)
-    worlds, actions, rewards = [], [], []
-    terminated = truncated = False
-    while not (terminated or truncated):
-        worlds.append(info["world"])
-        action, _ = model.predict(obs, deterministic=True)
-        obs, reward, terminated, truncated, info = env.step(action)
-        actions.append(np.asarray(action, dtype=np.float32))
-        rewards.append(float(reward))
-    return {
-        "worlds": worlds,
-        "last_world": info["world"],
-        "actions": np.stack(actions),
-        "rewards": np.asarray(rewards),
-        "terminated": bool(terminated),
-    }
 
 
 def horizon_rows(episode: dict[str, Any], h: int, gamma: float) -> dict[str, np.ndarray]:
@@ -167,7 +148,6 @@ def main(argv: list[str] | None = None) -> dict:
     env_kwargs: dict[str, Any] = {}
     env_id, algo = args.env, None
     if args.model:
-        from sb3_irp.evaluate import training_env_kwargs
         from sb3_irp.zoo.meta import model_identity
 
         algo, saved_env = model_identity(args.model)
@@ -183,14 +163,14 @@ def main(argv: list[str] | None = None) -> dict:
     if args.untrained:
         model = IRP("MlpPolicy", venv, buffer_size=1, seed=args.seed, compile_targets=False)
     else:
-        from sb3_irp.evaluate import load_model
         from sb3_irp.zoo import register
         from sb3_irp.zoo.cli import check_algo
 
         register(require_envs=False)
         cls = check_algo(algo) if algo else IRP  # a zoo model, or an IRP saved by check_learning.py --save
         model = load_model(cls, args.model, venv, "cpu")
-    episodes = [run_episode(model, env, args.seed + i) for i in tqdm(range(args.episodes), desc="episodes", unit="ep")]
+    seeds = tqdm(range(args.seed, args.seed + args.episodes), desc="episodes", unit="ep")
+    episodes = [run_episode(model, env, seed, trace=True) for seed in seeds]
     out = {"env": env_id, "config": config, "episodes": args.episodes, "seed": args.seed}
     out.update(compare(model, spec, episodes, args.horizon, bool(spec.inflate_observation)))
     print(json.dumps(out, indent=2))

@@ -157,6 +157,13 @@ def test_evaluate_writes_json_and_gif(trained, tmp_path):
         assert key in data and np.isfinite(data[key])
     assert data["env_kwargs"]["config"]["uncertainty"] is True
     assert summary["collision_rate"] == np.mean([e["is_collision"] for e in data["per_episode"]])
+    # every episode has one outcome, counted the way envs.episode_outcome counts it
+    from sb3_irp.outcomes import OUTCOMES
+
+    outcomes = [e["outcome"] for e in data["per_episode"]]
+    assert all(o in OUTCOMES for o in outcomes)
+    assert [o == "is_collision" for o in outcomes] == [e["is_collision"] for e in data["per_episode"]]
+    assert data["off_lane_at_goal_rate"] == np.mean([o == "off_lane_at_goal" for o in outcomes])
     import imageio.v3 as iio
 
     frames = iio.imread(gif)
