@@ -29,10 +29,10 @@ import time
 import numpy as np
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
 import envs  # registers the gymnasium ids
 from sb3_irp import IRP
+from sb3_irp.noise import exploration_noise
 
 
 def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) -> dict[str, float]:
@@ -47,24 +47,6 @@ def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) ->
     out = {k: sum(r["outcome"] == k for r in runs) / episodes for k in envs.OUTCOMES}
     out["return"] = float(np.mean([r["return"] for r in runs]))
     return out
-
-
-def exploration_noise(kind: str, std: float, tau: float, dt: float) -> ActionNoise:
-    """Exploration noise in the normalized action space ``[-1, 1]^4``.
-
-    ``normal``: i.i.d. ``N(0, std^2)`` per policy step. ``ou``: Ornstein-Uhlenbeck
-    ``x' = x - (dt / tau) x + sigma sqrt(dt) N(0, 1)`` (SB3's discretization, ``theta = 1 / tau``),
-    with ``sigma`` chosen so that the stationary std is ``std``: a goal offset held for about
-    ``tau`` seconds, which a planner that re-plans every ``dt`` actually drives, whereas i.i.d.
-    offsets average out within a few re-plans.
-    """
-    if kind == "normal":
-        return NormalActionNoise(np.zeros(4), std * np.ones(4))
-    a = dt / tau
-    if not 0.0 < a < 1.0:
-        raise ValueError(f"--noise-tau must exceed the policy step {dt} s, got {tau}")
-    sigma = std * np.sqrt((2.0 * a - a * a) / dt)
-    return OrnsteinUhlenbeckActionNoise(np.zeros(4), sigma * np.ones(4), theta=1.0 / tau, dt=dt)
 
 
 def build_parser() -> argparse.ArgumentParser:

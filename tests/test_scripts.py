@@ -36,19 +36,22 @@ def exact_env():
 
 
 def test_ou_noise_has_the_requested_std_and_correlation_time():
-    """check_learning's Ornstein-Uhlenbeck noise: stationary std ``std``, lag-k autocorrelation
+    """sb3_irp.noise's Ornstein-Uhlenbeck noise: stationary std ``std``, lag-k autocorrelation
     ``(1 - dt/tau)^k``; i.i.d. Gaussian noise has none."""
-    module = load_script("check_learning.py")
-    ou = module.exploration_noise("ou", 0.3, 1.0, 0.1)
+    from sb3_irp.noise import exploration_noise
+
+    ou = exploration_noise("ou", 0.3, 1.0, 0.1)
     x = np.array([ou() for _ in range(40_000)])
     assert np.allclose(x.std(axis=0), 0.3, rtol=0.08)
     lag10 = np.corrcoef(x[:-10, 0], x[10:, 0])[0, 1]
     assert lag10 == pytest.approx(0.9**10, abs=0.06)
-    normal = module.exploration_noise("normal", 0.3, 1.0, 0.1)
+    normal = exploration_noise("normal", 0.3, 1.0, 0.1)
     y = np.array([normal() for _ in range(20_000)])
     assert abs(np.corrcoef(y[:-1, 0], y[1:, 0])[0, 1]) < 0.05
-    with pytest.raises(ValueError, match="noise-tau"):
-        module.exploration_noise("ou", 0.3, 0.05, 0.1)
+    with pytest.raises(ValueError, match="correlation time"):
+        exploration_noise("ou", 0.3, 0.05, 0.1)
+    with pytest.raises(ValueError, match="noise kind"):
+        exploration_noise("pink", 0.3, 1.0, 0.1)
 
 
 def test_action_gap_script_measures_a_known_critic():

@@ -97,6 +97,35 @@ def test_algorithm_settings():
         assert "train" not in vars(ALGOS[name]) and "_setup_model" not in vars(ALGOS[name])
 
 
+def test_noise_tau_builds_correlated_noise():
+    """``noise_tau`` (ours) gives SB3's OU noise with theta = 1/tau at the env's dt and stationary std
+    ``noise_std``; rl_zoo3's plain ``ornstein-uhlenbeck`` (no noise_tau) keeps SB3's defaults."""
+    import gymnasium as gym
+    from rl_zoo3.exp_manager import ExperimentManager
+    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_irp.zoo import ZooError, register
+
+    register()
+    venv = DummyVecEnv([lambda: gym.make(ENV)])
+    manager = ExperimentManager.__new__(ExperimentManager)  # only the noise hook is exercised
+    hp = {"noise_type": "ornstein-uhlenbeck", "noise_std": 0.3, "noise_tau": 1.0, "learning_rate": 1e-3}
+    out = manager._preprocess_action_noise(hp, {}, venv)
+    noise = out["action_noise"]
+    assert set(out) == {"action_noise", "learning_rate"} and isinstance(noise, OrnsteinUhlenbeckActionNoise)
+    dt = venv.get_attr("world_spec")[0].dt
+    assert noise._theta == pytest.approx(1.0) and noise._dt == pytest.approx(dt)
+    a = dt / 1.0  # stationary variance sigma^2 dt / (1 - (1 - a)^2)
+    assert np.allclose(noise._sigma**2 * dt / (1 - (1 - a) ** 2), 0.3**2)
+    plain = manager._preprocess_action_noise({"noise_type": "ornstein-uhlenbeck", "noise_std": 0.3}, {}, venv)
+    assert plain["action_noise"]._theta == pytest.approx(0.15) and plain["action_noise"]._dt == pytest.approx(1e-2)
+    with pytest.raises(ZooError, match="noise_type"):
+        manager._preprocess_action_noise({"noise_type": "normal", "noise_std": 0.3, "noise_tau": 1.0}, {}, venv)
+    with pytest.raises(ZooError, match="correlation time"):
+        manager._preprocess_action_noise({"noise_type": "ornstein-uhlenbeck", "noise_std": 0.3, "noise_tau": 0.01}, {}, venv)
+
+
 # --------------------------------------------------------------------------------------------- training
 @pytest.mark.parametrize("algo", ZOO_ALGOS)
 def test_train_each_algorithm(trained, algo):
