@@ -66,9 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--noise", type=float, default=0.3, help="std of the exploration noise (stationary std for ou)")
     parser.add_argument(
         "--noise-type",
-        default="normal",
+        default="ou",
         choices=["normal", "ou"],
-        help="normal: i.i.d. Gaussian per policy step; ou: Ornstein-Uhlenbeck, correlated over --noise-tau",
+        help="ou (default): Ornstein-Uhlenbeck, correlated over --noise-tau; normal: i.i.d. Gaussian per policy step",
     )
     parser.add_argument("--noise-tau", type=float, default=1.0, help="ou: correlation time (s)")
     parser.add_argument("--horizon", type=float, default=3.0)

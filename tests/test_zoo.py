@@ -62,7 +62,7 @@ def test_zoo_configs_fair_and_complete():
     irp_only = {"horizon", "clip_bootstrap"}
     reference = loaded["irp_up"][SCENARIOS[0]]
     assert reference["policy_kwargs"] == "dict(net_arch=[400, 300], n_critics=2)" and reference["gamma"] == 0.99
-    assert reference["noise_type"] == "normal"
+    assert reference["noise_type"] == "ornstein-uhlenbeck" and reference["noise_tau"] == 1.0
     for algo, sections in loaded.items():
         assert set(sections) == set(SCENARIOS), algo
         for env, hp in sections.items():

@@ -37,9 +37,14 @@ irp-obstacles-v0: &defaults
   # one gradient step per env step (the DDPG paper's ratio)
   train_freq: 1
   gradient_steps: 1
-  # Gaussian exploration noise in the normalized [-1, 1] action space (std 0.2 = 10% of the range)
-  noise_type: normal
-  noise_std: 0.2
+  # exploration noise in the normalized [-1, 1] action space, correlated over ~1 s (Ornstein-Uhlenbeck,
+  # stationary std 0.3, sb3_irp.noise): a goal re-planned every 0.1 s averages i.i.d. offsets away, a
+  # held offset is a manoeuvre the car drives. In the learning checks it made RP learn scenario 1 at the
+  # default weights (0/2 seeds with i.i.d. noise; docs/algorithm.md, "Learning check", 8).
+  # noise_tau is ours: rl_zoo3's plain ornstein-uhlenbeck is a random walk over an episode here
+  noise_type: ornstein-uhlenbeck
+  noise_std: 0.3
+  noise_tau: 1.0
   # prediction horizon of RP/IRP/IRP+UP in seconds: the env's 3 s of predicted trajectories (30 steps)
   horizon: 3.0
   # clip the bootstrap value Q'(o_H') at r_max / (1 - gamma), the largest return the reward pays (not in
