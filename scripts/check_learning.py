@@ -1,22 +1,23 @@
 """Learning check: IRP on scenario 1 (static obstacles) beats the untrained policy's success rate.
 
-    python scripts/check_learning.py                       # IRP, 40k steps (~8 min on 1 busy CPU thread)
-    python scripts/check_learning.py --prediction rp       # RP, 40k steps (~4 min)
-    python scripts/check_learning.py --config '{"reward": {"d": -0.02}}' --steps 30000 --seed 1
+    python scripts/check_learning.py --prediction rp                  # RP, 30k steps (~4 min on 1 CPU thread)
+    python scripts/check_learning.py --config '{"reward": {"d": -0.05}}'   # IRP (~5 min)
 
 Prints the success / collision / off-road / time-out / "reached the goal outside the 1.5 m lateral
 tolerance" rates and the mean return of the deterministic policy over ``--episodes`` evaluation
 episodes before and after training (same seeds), and exits 1 if training did not improve the success
 rate by at least ``--margin``. Two critics with the minimum as bootstrap by default (``--n-critics 1``
 is plain DDPG, whose targets diverged in these runs), and the bootstrap clipped at ``r_max / (1 -
-gamma)`` (IRP's default; ``--no-clip-bootstrap`` for the paper's target). ``--noise-type ou`` explores
-with temporally correlated noise.
+gamma)`` (IRP's default; ``--no-clip-bootstrap`` for the paper's target). Exploration noise is
+Ornstein-Uhlenbeck, stationary std ``--noise``, correlated over ``--noise-tau`` seconds (as in the zoo
+configs); ``--noise-type normal`` is i.i.d. Gaussian, the default before commit 207a86b.
 
-Measured on this project's CPU (20 evaluation episodes; the untrained policy collides in 85-100 % of
-the episodes): with the default weights neither RP nor IRP passes at 30k or 100k steps (seeds 0-1).
-With ``--config '{"reward": {"d": -0.05}}'`` RP passes at 30k steps on seeds 0 and 1 (0.40, 0.90), not
-on seed 2; IRP reaches 0.15. Details, diagnostics and every run: ``docs/algorithm.md`` ("Learning
-check"), logs in ``results/scenario1/learning_check/``.
+Measured on this project's CPU (30k steps, 20 evaluation episodes; the untrained policy succeeds in
+none): RP passes at the default weights on seeds 0-2 (0.50, 0.20, 0.80); IRP passes only with
+``--config '{"reward": {"d": -0.05}}'``, on seeds 0 and 2 of 0-3 (0.35, 0.20), and on neither of seeds
+0-1 at the default weights. With i.i.d. noise RP passed at the default weights on no seed. Details,
+diagnostics and every run: ``docs/algorithm.md`` ("Learning check"), logs in
+``results/scenario1/learning_check/``.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env", default="irp-obstacles-v0")
     parser.add_argument("--prediction", default="irp", choices=["rp", "irp"])
     parser.add_argument("--uncertainty", action="store_true")
-    parser.add_argument("--steps", type=int, default=40_000)
+    parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--margin", type=float, default=0.2, help="required success-rate improvement")

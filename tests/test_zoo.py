@@ -102,7 +102,7 @@ def test_noise_tau_builds_correlated_noise():
     ``noise_std``; rl_zoo3's plain ``ornstein-uhlenbeck`` (no noise_tau) keeps SB3's defaults."""
     import gymnasium as gym
     from rl_zoo3.exp_manager import ExperimentManager
-    from stable_baselines3.common.noise import OrnsteinUhlenbeckActionNoise
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from sb3_irp.zoo import ZooError, register
@@ -120,6 +120,8 @@ def test_noise_tau_builds_correlated_noise():
     assert np.allclose(noise._sigma**2 * dt / (1 - (1 - a) ** 2), 0.3**2)
     plain = manager._preprocess_action_noise({"noise_type": "ornstein-uhlenbeck", "noise_std": 0.3}, {}, venv)
     assert plain["action_noise"]._theta == pytest.approx(0.15) and plain["action_noise"]._dt == pytest.approx(1e-2)
+    iid = manager._preprocess_action_noise({"noise_type": "normal", "noise_std": 0.2, "noise_tau": None}, {}, venv)
+    assert isinstance(iid["action_noise"], NormalActionNoise) and "noise_tau" not in iid
     with pytest.raises(ZooError, match="noise_type"):
         manager._preprocess_action_noise({"noise_type": "normal", "noise_std": 0.3, "noise_tau": 1.0}, {}, venv)
     with pytest.raises(ZooError, match="correlation time"):

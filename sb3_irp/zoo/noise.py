@@ -6,6 +6,8 @@ dt = 0.01`` (a random walk over an episode of these envs). With ``noise_tau: TAU
 YAML or ``-params``, :func:`patch_action_noise` builds :func:`sb3_irp.noise.exploration_noise` instead:
 stationary std ``noise_std``, correlation time ``TAU`` at the env's policy step (its
 ``world_spec.dt``). ``noise_tau`` needs ``noise_type: ornstein-uhlenbeck``; anything else is an error.
+``noise_tau: None`` (``-params noise_tau:None``) leaves the noise to rl_zoo3, e.g. with
+``noise_type:"'normal'"`` for i.i.d. Gaussian noise.
 """
 
 from __future__ import annotations
@@ -54,10 +56,12 @@ def patch_action_noise() -> None:
         return
 
     def _preprocess_action_noise(self, hyperparams, saved_hyperparams, env):
-        if NOISE_TAU_KEY in hyperparams:
+        if hyperparams.get(NOISE_TAU_KEY) is not None:
             self.n_actions = env.action_space.shape[0]
             return correlated_noise(hyperparams, env)
-        return original(self, hyperparams, saved_hyperparams, env)
+        # noise_tau: None (e.g. -params noise_tau:None) hands noise_type/noise_std back to rl_zoo3
+        rest = {k: v for k, v in hyperparams.items() if k != NOISE_TAU_KEY}
+        return original(self, rest, saved_hyperparams, env)
 
     _preprocess_action_noise._sb3_irp = True  # type: ignore[attr-defined]
     ExperimentManager._preprocess_action_noise = _preprocess_action_noise
