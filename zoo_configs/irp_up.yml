@@ -40,7 +40,7 @@ irp-obstacles-v0: &defaults
   # exploration noise in the normalized [-1, 1] action space, correlated over ~1 s (Ornstein-Uhlenbeck,
   # stationary std 0.3, sb3_irp.noise): a goal re-planned every 0.1 s averages i.i.d. offsets away, a
   # held offset is a manoeuvre the car drives. In the learning checks it made RP learn scenario 1 at the
-  # default weights (0/2 seeds with i.i.d. noise; docs/algorithm.md, "Learning check", 8).
+  # default weights (4 of 4 seeds; 0 of 2 with i.i.d. noise; docs/algorithm.md, "Learning check", 8).
   # noise_tau is ours: rl_zoo3's plain ornstein-uhlenbeck is a random walk over an episode here
   noise_type: ornstein-uhlenbeck
   noise_std: 0.3
