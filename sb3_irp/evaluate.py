@@ -151,15 +151,16 @@ def run_episode(
         if frames is not None and (length % stride == 0 or done):
             frames.append(env.render())
     values = episode_metrics({**info, "episode": {"r": total, "l": length}})
+    # an env that does not report how its episodes end (no ``is_timeout``) has no outcome
+    outcome = episode_outcome(info) if "is_timeout" in info else None
     out: dict[str, Any] = {
         "seed": seed,
         "return": total,
         "length": length,
         "terminated": bool(terminated),
         **{key: bool(info.get(key, False)) for key in OUTCOMES[:-1]},
-        # an env that does not report how its episodes end (no ``is_timeout``) has no outcome
-        "off_lane_at_goal": "is_timeout" in info and episode_outcome(info) == OUTCOMES[-1],
-        "outcome": episode_outcome(info) if "is_timeout" in info else None,
+        "off_lane_at_goal": outcome == OUTCOMES[-1],
+        "outcome": outcome,
         "avg_reward_per_step": values["avg_reward_per_step"],
     }
     if trace:
