@@ -14,8 +14,8 @@ configs); ``--noise-type normal`` is i.i.d. Gaussian, the default before commit 
 
 Measured on this project's CPU (30k steps, 20 evaluation episodes; the untrained policy succeeds in
 none): RP passes at the default weights on seeds 0-3 (0.50, 0.20, 0.80, 0.45); IRP passes only with
-``--config '{"reward": {"d": -0.05}}'``, on seeds 0 and 2 of 0-4 (0.35, 0.20), and on neither of seeds
-0-1 at the default weights. With i.i.d. noise RP passed at the default weights on no seed. Details,
+``--config '{"reward": {"d": -0.05}}'``, on seeds 0 and 2 of 0-4 (0.35, 0.20), and on none of seeds
+0-3 at the default weights. With i.i.d. noise RP passed at the default weights on no seed. Details,
 diagnostics and every run: ``docs/algorithm.md`` ("Learning check"), logs in
 ``results/scenario1/learning_check/``.
 """

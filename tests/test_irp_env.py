@@ -223,6 +223,6 @@ def test_rp_beats_untrained_policy_on_scenario_1():
 @SLOW
 def test_irp_beats_untrained_policy_on_scenario_1():
     # measured at commit 7b9de96 with OU noise and lambda_d = -0.05: success 0.35 vs 0 after 30k steps at seed 0
-    # (~5 min on 2 cores). Not robust: 0 / 0.20 / 0 / 0 on seeds 1-4, and 0 on seeds 0-1 at the default weights;
+    # (~5 min on 2 cores). Not robust: 0 / 0.20 / 0 / 0 on seeds 1-4, and 0 on seeds 0-3 at the default weights;
     # IRP's critic barely depends on the action at 10 Hz (docs/algorithm.md, "Learning check", 5 and 8)
     _check_learning("--prediction", "irp", "--steps", "30000", "--seed", "0", "--config", '{"reward": {"d": -0.05}}')
