@@ -462,7 +462,7 @@ class IRPEnv(AbstractEnv):
         self._spawn_traffic(road, placed)
         self._others = road.vehicles[1:]
 
-        if c["action"] == "goal" and not c["perfect_tracking"]:
+        if self._tracked_goal_mode:
             from envs.tracking import PlanTracker  # lazy: only the tracked mode needs it
 
             if getattr(self, "_tracker", None) is None or self._tracker.dt != self._dt_sim:
@@ -616,6 +616,12 @@ class IRPEnv(AbstractEnv):
             raise ValueError(f"action must be finite (no NaN/inf), got action={a.tolist()}")
         return np.clip(a, -1.0, 1.0)
 
+    @property
+    def _tracked_goal_mode(self) -> bool:
+        """Goal actions whose plans the tracker follows (not perfect tracking): the mode with a tracker
+        and a planning start state apart from the perceived one."""
+        return self.config["action"] == "goal" and not self.config["perfect_tracking"]
+
     def _planning_start(self) -> np.ndarray:
         """The state the next plan starts from (see the module docstring and ``replan_from``)."""
         if self.config["perfect_tracking"]:
@@ -667,7 +673,7 @@ class IRPEnv(AbstractEnv):
         ego = self._true_ego.copy()
         ego[[EGO_S, EGO_D, EGO_HEADING, EGO_S_DOT, EGO_D_DOT]] += noise.standard_normal(5) * self._ego_noise_std
         self._perceived_ego = ego
-        if self.config["action"] == "goal" and not self.config["perfect_tracking"]:
+        if self._tracked_goal_mode:
             # the world's ego is the state the next plan starts from (perceived position, the plan's derivatives)
             ego = self._planning_start()
         n = true_others.shape[0]
