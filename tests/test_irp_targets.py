@@ -359,11 +359,33 @@ def test_compiled_targets_equal_eager(prediction, rollout_dtype):
     if rollout_dtype == "bfloat16":  # compiled and eager bf16 matmuls round differently
         assert float((outs[0].target - outs[1].target).abs().median()) < 0.05
         return
-    for a, b in zip(outs[0], outs[1], strict=True):
+    _assert_outputs_close(outs[0], outs[1])
+    if prediction == "irp":
+        _check_guard_skipping(builder, spec, actor, critic)
+
+
+def _assert_outputs_close(a_out, b_out) -> None:
+    for a, b in zip(a_out, b_out, strict=True):
         if a.dtype == th.bool:
             assert th.equal(a, b)
         else:
             np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def _check_guard_skipping(builder, spec, actor, critic) -> None:
+    """Repeated compiled calls skip dynamo's guards; a new batch size, or networks changed in place
+    (as Polyak averaging does), must still give the eager targets."""
+    eager = TargetBuilder(spec, GAMMA, "irp", True, 12)
+    with th.no_grad():
+        for batch, seed in ((64, 7), (32, 8), (64, 9)):
+            samples = make_samples(spec, batch, seed=seed, dtype=th.float32)
+            _assert_outputs_close(eager(samples, actor, critic), builder(samples, actor, critic))
+            for p in actor.parameters():  # in-place, like polyak_update
+                p.mul_(0.9)
+        assert len(builder._warm) == 2  # one signature per batch size: the later calls skipped the guards
+        builder.skip_guards = False
+        samples = make_samples(spec, 64, seed=10, dtype=th.float32)
+        _assert_outputs_close(eager(samples, actor, critic), builder(samples, actor, critic))
 
 
 def test_bf16_rollouts_close_to_float32():

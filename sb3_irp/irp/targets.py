@@ -188,6 +188,9 @@ class TargetBuilder:
             "epilogue": self._epilogue,
         }
         self._compiled = dict(self._eager)
+        #: skip dynamo's guard evaluation on calls whose signature was seen before (see ``__call__``)
+        self.skip_guards = True
+        self._warm: set[tuple] = set()
         if self.compile:
             self._compiled = {name: _CompiledOrEager(name, fn) for name, fn in self._eager.items()}
 
@@ -295,6 +298,33 @@ class TargetBuilder:
 
     # ------------------------------------------------------------------ main
     def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
+        """The targets of a batch. Compiled, the ~31 calls of compiled graphs per batch each evaluate
+        dynamo's guards (~60-120 us each on this CPU, ~10% of an IRP update), although after the first
+        call with a given batch shape, dtype and networks the same graphs always apply. Such repeated
+        calls therefore run under ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``; any new
+        signature (another batch size, other networks, grad mode, autocast) runs with full guards first.
+        """
+        if not self.compile or not self.skip_guards:
+            return self._targets(samples, actor_target, critic_target)
+        key = (
+            tuple(samples.ego.shape),
+            tuple(samples.others.shape),
+            samples.ego.dtype,
+            samples.ego.device,
+            id(actor_target),
+            id(critic_target),
+            next(actor_target.parameters()).dtype,
+            th.is_grad_enabled(),
+            th.is_autocast_enabled(samples.ego.device.type),
+        )
+        if key in self._warm and not any(getattr(f, "failed", False) for f in self._compiled.values()):
+            with th.compiler.set_stance(skip_guard_eval_unsafe=True):
+                return self._targets(samples, actor_target, critic_target)
+        out = self._targets(samples, actor_target, critic_target)
+        self._warm.add(key)
+        return out
+
+    def _targets(self, samples, actor_target, critic_target) -> TargetOutput:
         h, dtype = self.horizon_steps, self.dtype
         if samples.others.shape[2] < h + 1:
             raise ValueError(f"samples hold {samples.others.shape[2] - 1} predicted steps, fewer than horizon_steps={h}")
