@@ -50,6 +50,11 @@ from sb3_irp.world.planner import Plan
 
 PREDICTIONS = ("rp", "irp")
 ROLLOUT_DTYPES = ("float32", "bfloat16")
+#: inductor options of the compiled pieces. ``cpp_wrapper``: the host code that allocates buffers and calls
+#: the kernels is C++ instead of Python. A re-planning step is one fused kernel plus the actor's three
+#: GEMMs, but its Python wrapper made ~70 ``reinterpret_tensor`` views per call; in C++ an ``irp_up``
+#: update took 40.6 ms instead of 42.3 (DDPG 13.1 ms, idle CPU, ``docs/algorithm.md``).
+COMPILE_OPTIONS: dict = {"cpp_wrapper": True}
 
 
 class TargetOutput(NamedTuple):
@@ -82,11 +87,13 @@ def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
 
 
 class _CompiledOrEager:
-    """``torch.compile(fn)``, falling back to ``fn`` (once, with a warning) if compiling fails."""
+    """``torch.compile(fn)`` with :data:`COMPILE_OPTIONS`; if compiling fails, once more without the
+    options, then ``fn`` itself (each fallback once, with a warning)."""
 
     def __init__(self, name: str, fn):
         self.name, self.fn = name, fn
-        self.compiled = th.compile(fn, dynamic=False)
+        self.options = dict(COMPILE_OPTIONS) or None
+        self.compiled = th.compile(fn, dynamic=False, options=self.options)
         self.failed = False
         self.traced = False
 
@@ -101,7 +108,15 @@ class _CompiledOrEager:
                     self.traced = True
                     return out
                 return self.compiled(*args)
-            except Exception as e:  # noqa: BLE001 - any backend failure: run eagerly
+            except Exception as e:  # noqa: BLE001 - any backend failure: plain inductor, then eager
+                if self.options is not None and not self.traced:
+                    warnings.warn(
+                        f"torch.compile of the IRP target {self.name!r} with {self.options} failed, compiling without: {e}",
+                        stacklevel=2,
+                    )
+                    self.options = None
+                    self.compiled = th.compile(self.fn, dynamic=False)
+                    return self(*args)
                 self.failed = True
                 warnings.warn(f"torch.compile of the IRP target {self.name!r} failed, running eagerly: {e}", stacklevel=2)
         return self.fn(*args)
