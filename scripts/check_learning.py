@@ -64,12 +64,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--n-critics", type=int, default=2, help="2: TD3's clipped double Q in the target (1: plain DDPG)")
     parser.add_argument("--lr", type=float, default=1e-3)
-    parser.add_argument(
-        "--advantage-scale",
-        type=float,
-        default=None,
-        help="critic Q = V(s) + c (A(s, a) - A(s, 0)) with this c (AdvantagePolicy; default: a plain Q(s, a) MLP)",
-    )
     parser.add_argument("--noise", type=float, default=0.3, help="std of the exploration noise (stationary std for ou)")
     parser.add_argument(
         "--noise-type",
@@ -102,11 +96,8 @@ def make_model(args: argparse.Namespace) -> IRP:
     """The untrained model of a run (its training env inside), from :func:`build_parser`'s arguments."""
     env = make_vec_env(args.env, n_envs=1, seed=args.seed, env_kwargs=dict(config=env_config(args)))
     dt = env.get_attr("world_spec")[0].dt
-    policy_kwargs: dict = dict(net_arch=list(args.net_arch), n_critics=args.n_critics)
-    if args.advantage_scale is not None:
-        policy_kwargs["advantage_scale"] = args.advantage_scale
     return IRP(
-        "MlpPolicy" if args.advantage_scale is None else "AdvantagePolicy",
+        "MlpPolicy",
         env,
         prediction=args.prediction,
         uncertainty=args.uncertainty,
@@ -119,7 +110,7 @@ def make_model(args: argparse.Namespace) -> IRP:
         batch_size=args.batch,
         gamma=0.99,
         action_noise=exploration_noise(args.noise_type, args.noise, args.noise_tau, dt),
-        policy_kwargs=policy_kwargs,
+        policy_kwargs=dict(net_arch=list(args.net_arch), n_critics=args.n_critics),
         compile_targets=not args.eager,
         seed=args.seed,
         verbose=args.verbose,

@@ -23,7 +23,6 @@ from stable_baselines3.td3.policies import TD3Policy
 from torch.nn import functional as F
 
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer
-from sb3_irp.irp.policies import AdvantagePolicy
 from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, horizon_steps_from_seconds
 from sb3_irp.world import features, inflate_world
 from sb3_irp.world.layout import WorldSpec
@@ -88,7 +87,7 @@ class IRP(DDPG):
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
     """
 
-    policy_aliases: ClassVar = {**DDPG.policy_aliases, "AdvantagePolicy": AdvantagePolicy}
+    policy_aliases: ClassVar = DDPG.policy_aliases
     #: completed episodes (most recent first) used for ``train/critic_error``
     critic_error_episodes: ClassVar[int] = 20
     critic_error_max_transitions: ClassVar[int] = 5000
