@@ -30,6 +30,7 @@ import time
 import numpy as np
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.utils import update_learning_rate
 
 import envs  # registers the gymnasium ids
 from sb3_irp import IRP
@@ -64,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--n-critics", type=int, default=2, help="2: TD3's clipped double Q in the target (1: plain DDPG)")
     parser.add_argument("--lr", type=float, default=1e-3)
+    parser.add_argument(
+        "--actor-lr", type=float, default=None, help="the actor's learning rate, if not --lr (the critic keeps --lr)"
+    )
     parser.add_argument("--noise", type=float, default=0.3, help="std of the exploration noise (stationary std for ou)")
     parser.add_argument(
         "--noise-type",
@@ -117,11 +121,25 @@ def make_model(args: argparse.Namespace) -> IRP:
     )
 
 
+def set_actor_lr(model: IRP, lr: float) -> None:
+    """Train the actor with ``lr`` while the critic keeps the model's schedule (Lillicrap et al.'s DDPG
+    used 1e-4 for the actor and 1e-3 for the critic; SB3's DDPG uses one rate for both)."""
+    update_both = model._update_learning_rate
+
+    def update(optimizers) -> None:
+        update_both(optimizers)
+        update_learning_rate(model.actor.optimizer, lr)
+
+    model._update_learning_rate = update  # type: ignore[method-assign]
+
+
 def main() -> int:
     args = build_parser().parse_args()
     th.set_num_threads(1)
     config = env_config(args)
     model = make_model(args)
+    if args.actor_lr is not None:
+        set_actor_lr(model, args.actor_lr)
     eval_seed = 10_000 + args.seed
     before = evaluate(model, args.env, config, args.episodes, eval_seed)
     print(f"untrained: {before}", flush=True)
