@@ -314,7 +314,7 @@ class TargetBuilder:
     # ------------------------------------------------------------------ main
     def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
         """The targets of a batch. Compiled, the ~31 calls of compiled graphs per batch each evaluate
-        dynamo's guards (~60-120 us each on this CPU, ~10% of an IRP update), although after the first
+        dynamo's guards (~3 ms per batch, ~7% of an ``irp_up`` update on this CPU), although after the first
         call with a given batch shape, dtype and networks the same graphs always apply. Such repeated
         calls therefore run under ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``; any new
         signature (another batch size, other networks, grad mode, autocast) runs with full guards first.
