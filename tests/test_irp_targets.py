@@ -405,3 +405,24 @@ def test_bf16_rollouts_close_to_float32():
     assert float(diff.median()) < 0.05 and not th.equal(ref.target, bf16.target)
     with pytest.raises(ValueError, match="rollout_dtype"):
         TargetBuilder(spec, GAMMA, "irp", False, 30, rollout_dtype="float16")
+
+
+def test_compile_falls_back_to_plain_inductor_then_eager():
+    """A failing compile with COMPILE_OPTIONS retries without them; a failing plain compile runs eagerly."""
+    from sb3_irp.irp.targets import COMPILE_OPTIONS, _CompiledOrEager
+
+    def boom(*args):
+        raise RuntimeError("backend failure")
+
+    piece = _CompiledOrEager("double", lambda x: x * 2)
+    assert piece.options == COMPILE_OPTIONS and piece.options  # the options are used first
+    piece.compiled = boom
+    x = th.arange(4.0)
+    with pytest.warns(UserWarning, match="compiling without"):
+        th.testing.assert_close(piece(x), x * 2)
+    assert piece.options is None and not piece.failed and piece.traced
+    piece.compiled, piece.traced = boom, False
+    with pytest.warns(UserWarning, match="running eagerly"):
+        th.testing.assert_close(piece(x), x * 2)
+    assert piece.failed
+    th.testing.assert_close(piece(x + 1), (x + 1) * 2)  # eager from now on, no new warning
