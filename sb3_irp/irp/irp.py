@@ -69,7 +69,8 @@ class IRP(DDPG):
     :param horizon: prediction horizon ``T`` in seconds; a multiple of the env's ``dt``, at most the
         env's stored prediction horizon
     :param compile_targets: ``torch.compile`` the world-model arithmetic of the targets (about 4x less
-        time in it; the first update compiles for ~10-20 s; falls back to eager if compiling fails)
+        time in it; the first update compiles for ~30 s with an empty inductor cache, a few s with a warm one;
+        falls back to eager if compiling fails)
     :param rollout_dtype: ``"float32"`` (default, exact) or ``"bfloat16"`` (the target actor's forwards
         in the IRP re-planning loop under bf16 autocast: ~1.5x faster IRP updates on CPUs with bf16
         matrix units, at ~1e-2 deviations of the predicted actions)
