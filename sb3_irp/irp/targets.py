@@ -332,7 +332,7 @@ class TargetBuilder:
             th.is_grad_enabled(),
             th.is_autocast_enabled(samples.ego.device.type),
         )
-        if key in self._warm and not any(getattr(f, "failed", False) for f in self._compiled.values()):
+        if key in self._warm:  # a piece that fell back to eager is unaffected by the stance
             with th.compiler.set_stance(skip_guard_eval_unsafe=True):
                 return self._targets(samples, actor_target, critic_target)
         out = self._targets(samples, actor_target, critic_target)
