@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-clip-bootstrap",
         dest="clip_bootstrap",
         action="store_false",
-        help="do not clip Q'(o_H') at r_max / (1 - gamma) (the paper's target)",
+        help="do not clip Q'(o_H') to [min_return, r_max / (1 - gamma)] (the paper's target)",
     )
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
     parser.add_argument("--save", default=None, help="save the trained model here")

@@ -16,8 +16,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_irp import IRP, WorldReplayBuffer
 from sb3_irp.irp.fake import FakeWorldEnv
-from sb3_irp.irp.irp import max_return
-from sb3_irp.world.layout import WorldSpec
+from sb3_irp.irp.irp import max_return, min_return
+from sb3_irp.world.layout import RewardWeights, WorldSpec
 
 th.set_num_threads(1)
 
@@ -167,6 +167,37 @@ def test_warns_when_critic_targets_exceed_the_largest_return():
     assert max_return(positive, 0.99) is None
 
 
+def test_warns_when_critic_targets_fall_below_the_smallest_return():
+    """The downward twin: a target below :func:`min_return` (less the slack) warns once, naming the lower bound."""
+    spec = spec_small()
+    lower = min_return(spec, 0.99)
+    model = small_model(venv(spec, max_steps=20), gamma=0.99, clip_bootstrap=False)
+    model.set_logger(configure(None, []))
+    model.learn(60)
+    with th.no_grad():
+        for q in model.critic_target.q_networks:
+            q[-1].weight.zero_()
+            q[-1].bias.fill_(10 * lower)
+    with pytest.warns(UserWarning, match="below the smallest achievable return"):
+        model.train(gradient_steps=1, batch_size=16)
+    assert model.logger.name_to_value["train/target_min"] < lower
+
+
+@pytest.mark.parametrize("gamma", [0.9, 0.99])
+@pytest.mark.parametrize("ends", [-5.0, -400.0])
+def test_min_return_is_the_smallest_return_the_reward_pays(gamma, ends):
+    """Brute force: the worst return is either the floor's stream forever or ``k`` floored steps and then
+    the worst ending; :func:`min_return` is the minimum over ``k`` (and ``None`` without a floor)."""
+    w = dataclasses.replace(RewardWeights(), collision=ends, offroad=min(ends, -5.0))
+    spec = WorldSpec(reward=w)
+    r_on, r_end = w.penalty_floor + w.no_collision, w.penalty_floor + min(w.collision, w.offroad)
+    ks = np.arange(5000)
+    worst_ending = np.min(r_on * (1 - gamma**ks) / (1 - gamma) + gamma**ks * r_end)
+    assert min_return(spec, gamma) == pytest.approx(min(worst_ending, r_on / (1 - gamma)), rel=1e-9)
+    assert min_return(WorldSpec(), 0.99) == pytest.approx(-250.0)
+    assert min_return(WorldSpec(reward=dataclasses.replace(w, penalty_floor=None)), gamma) is None
+
+
 def test_clip_bootstrap_bounds_a_diverged_target_critic():
     """With clip_bootstrap (the default) a target critic far above ``r_max / (1 - gamma)`` gives targets at or
     below the bound, no divergence warning, and ``train/bootstrap_clipped_frac`` = 1 (every bootstrapped
@@ -197,6 +228,21 @@ def test_clip_bootstrap_bounds_a_diverged_target_critic():
     bootstrapped = out.bootstrap != 0
     assert th.equal(out.clipped, bootstrapped)
     np.testing.assert_allclose(out.bootstrap[bootstrapped].numpy(), 0.99**5 * bound, rtol=1e-5)
+    # and from below, with the reward's penalty floor: a target critic diverged downward
+    lower = min_return(spec, 0.99)
+    with th.no_grad():
+        for q in model.critic_target.q_networks:
+            q[-1].bias.fill_(10 * lower)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        model.train(gradient_steps=1, batch_size=16)
+    # floored rewards and a bootstrap at the bound still make a return the reward can pay: at least min_return
+    assert model.logger.name_to_value["train/target_min"] >= lower - 1e-3
+    with th.no_grad():
+        out = model._target_builder(samples, model.actor_target, model.critic_target)
+    bootstrapped = out.bootstrap != 0
+    assert th.equal(out.clipped, bootstrapped) and int(bootstrapped.sum()) > 0
+    np.testing.assert_allclose(out.bootstrap[bootstrapped].numpy(), 0.99**5 * lower, rtol=1e-5)
 
     positive = WorldSpec(max_others=3, prediction_steps=10, reward=dataclasses.replace(spec.reward, v=0.1))
     with pytest.raises(ValueError, match="unbounded"):

@@ -74,11 +74,22 @@ def make_samples(spec: WorldSpec, n: int, seed: int = 0, dtype=th.float64) -> Wo
 
 
 def reference_target(
-    samples, i, actor, critic, spec, gamma, prediction, uncertainty, h, replan_steps=1, value_max=float("inf")
+    samples,
+    i,
+    actor,
+    critic,
+    spec,
+    gamma,
+    prediction,
+    uncertainty,
+    h,
+    replan_steps=1,
+    value_max=float("inf"),
+    value_min=-float("inf"),
 ):
     """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
     with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans; the
-    bootstrap value is ``min(Q', value_max)``)."""
+    bootstrap value is ``max(min(Q', value_max), value_min)``)."""
     ego0 = samples.ego[i].numpy()
     others = samples.others[i].numpy()  # [K, H+1, 7]
     mask = samples.mask[i].numpy()
@@ -105,7 +116,7 @@ def reference_target(
     def q(obs):
         with th.no_grad():
             o = th.as_tensor(obs, dtype=th.float64)[None]
-            return min(float(th.cat(critic(o, actor(o)), dim=1).min()), value_max)
+            return max(min(float(th.cat(critic(o, actor(o)), dim=1).min()), value_max), value_min)
 
     p0 = plan(ego0, goal_from_action(a0, ego0, spec))
     egos = [ego0]
@@ -172,8 +183,9 @@ def test_batched_targets_match_reference(prediction, uncertainty, h, c):
 
 @pytest.mark.parametrize("prediction", ["rp", "irp"])
 def test_clipped_bootstrap_matches_reference(prediction):
-    """``value_max`` clips ``Q'(o_H', .)`` from above: set between the batch's bootstrap values, the batched
-    targets equal the reference's ``min(Q', value_max)`` and ``clipped`` flags exactly those above it."""
+    """``value_max`` / ``value_min`` clip ``Q'(o_H', .)`` from above / below: set at the quartiles of the
+    batch's bootstrap values, the batched targets equal the reference's ``clip(Q', value_min, value_max)``
+    and ``clipped`` flags exactly those outside; each bound alone clips only its side."""
     spec = WorldSpec()
     actor, critic = make_nets(spec)
     samples = make_samples(spec, 48, seed=2)
@@ -182,14 +194,26 @@ def test_clipped_bootstrap_matches_reference(prediction):
         free = TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64)(samples, actor, critic)
         q_h = free.bootstrap / GAMMA**h
         alive = free.bootstrap != 0
-        value_max = float(q_h[alive].median())
-        out = TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64, value_max=value_max)(samples, actor, critic)
-    ref = [reference_target(samples, i, actor, critic, spec, GAMMA, prediction, False, h, 1, value_max) for i in range(48)]
-    np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(ref), rtol=1e-5, atol=1e-5)
-    assert th.equal(out.clipped, alive & (q_h > value_max))
-    assert 0 < int(out.clipped.sum()) < int(alive.sum())
+        value_min, value_max = (float(v) for v in th.quantile(q_h[alive], th.tensor([0.25, 0.75], dtype=q_h.dtype)))
+
+        def clipped(**bounds):
+            return TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64, **bounds)(samples, actor, critic)
+
+        both = clipped(value_max=value_max, value_min=value_min)
+        upper, lower = clipped(value_max=value_max), clipped(value_min=value_min)
+    inf = float("inf")
+    for out, lo, hi in ((both, value_min, value_max), (upper, -inf, value_max), (lower, value_min, inf)):
+        ref = [reference_target(samples, i, actor, critic, spec, GAMMA, prediction, False, h, 1, hi, lo) for i in range(48)]
+        np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(ref), rtol=1e-5, atol=1e-5)
+        assert th.equal(out.clipped, alive & ((q_h > hi) | (q_h < lo)))
+        assert 0 < int(out.clipped.sum()) < int(alive.sum())
+    assert int(both.clipped.sum()) > max(int(upper.clipped.sum()), int(lower.clipped.sum()))
     with pytest.raises(ValueError, match="value_max"):
         TargetBuilder(spec, GAMMA, prediction, False, h, value_max=float("nan"))
+    with pytest.raises(ValueError, match="value_min"):
+        TargetBuilder(spec, GAMMA, prediction, False, h, value_min=float("-inf"))
+    with pytest.raises(ValueError, match="must not exceed"):
+        TargetBuilder(spec, GAMMA, prediction, False, h, value_min=1.0, value_max=0.0)
 
 
 @pytest.mark.parametrize("uncertainty", [False, True])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -249,10 +250,12 @@ def test_reward_matches_loop_reference():
     ego_next = random_ego(rng, 256)
     ego_next[:, L.EGO_S] = ego[:, L.EGO_S] + rng.uniform(0, 2, 256)
     ego_next[:, L.EGO_D] = rng.uniform(-7, 7, 256)
+    # a quarter plans lateral accelerations no car drives (a far goal reached quickly): the penalty floor
+    ego_next[:64, L.EGO_D_DDOT] = rng.choice([-1.0, 1.0], 64) * rng.uniform(20, 80, 64)
     r, col, off = reward(ego, ego_next, others, mask, road, SPEC)
     w = SPEC.reward
     boxes = lambda e: np.array([e[L.EGO_S], e[L.EGO_D], e[L.EGO_HEADING], e[L.EGO_LENGTH], e[L.EGO_WIDTH]])  # noqa: E731
-    n_col = 0
+    n_col = n_floored = 0
     for i in range(256):
         e0, e1 = ego[i], ego_next[i]
         ref_col = any(
@@ -263,21 +266,27 @@ def test_reward_matches_loop_reference():
             for k in range(5)
         )
         ref_off = not (-6.0 <= e1[L.EGO_D] <= 6.0)
-        ref = (
+        penalties = (
             w.lat_acc * abs(e1[L.EGO_D_DDOT])
             + w.lat_jerk * abs(e1[L.EGO_D_DDOT] - e0[L.EGO_D_DDOT]) / SPEC.dt
             + w.long_acc * abs(e1[L.EGO_S_DDOT])
             + w.long_jerk * abs(e1[L.EGO_S_DDOT] - e0[L.EGO_S_DDOT]) / SPEC.dt
             + w.d * abs(e1[L.EGO_D])
             + w.v * abs(e1[L.EGO_S_DOT] - 13.89)
-            + (w.collision if ref_col else w.offroad if ref_off else w.no_collision)
         )
+        ref = max(penalties, w.penalty_floor) + (w.collision if ref_col else w.offroad if ref_off else w.no_collision)
         assert col[i] == ref_col and off[i] == ref_off
         assert r[i] == pytest.approx(ref, abs=1e-9)
         n_col += ref_col
+        n_floored += penalties < w.penalty_floor
     assert 0 < n_col < 256 and 0 < off.sum() < 256
+    assert 0 < n_floored < 256  # the floor is exercised, and it is not all there is
     rt, _, _ = reward(*(torch.tensor(x) for x in (ego, ego_next, others, mask, road)), SPEC)
     np.testing.assert_allclose(rt.numpy(), r, atol=1e-9)
+    # without the floor (the paper's reward) the penalties are unbounded below
+    raw = dataclasses.replace(SPEC, reward=dataclasses.replace(SPEC.reward, penalty_floor=None))
+    r_raw, _, _ = reward(ego, ego_next, others, mask, road, raw)
+    assert np.all(r_raw <= r) and int(np.sum(r_raw < r)) == n_floored
 
 
 def test_inflation_equals_ellipse_support():

@@ -47,7 +47,7 @@ irp-obstacles-v0: &defaults
   noise_tau: 1.0
   # prediction horizon of RP/IRP/IRP+UP in seconds: the env's 3 s of predicted trajectories (30 steps)
   horizon: 3.0
-  # clip the bootstrap value Q'(o_H') at r_max / (1 - gamma), the largest return the reward pays (not in
+  # clip the bootstrap value Q'(o_H') to [min_return, r_max / (1 - gamma)], the returns the reward pays (not in
   # the paper; IRP's default): two critics alone still let these model-based targets diverge
   # (docs/algorithm.md, "Learning check", 3). The baselines bootstrap at real next states with SB3's
   # DDPG, which has no such clip. -params clip_bootstrap:False gives the paper's target

@@ -40,6 +40,22 @@ def max_return(spec: WorldSpec, gamma: float) -> float | None:
     return max(w.no_collision, w.collision, w.offroad) / (1.0 - gamma)
 
 
+def min_return(spec: WorldSpec, gamma: float) -> float | None:
+    """The smallest discounted return the reward can pay, or ``None`` without ``penalty_floor`` (the
+    reward is then unbounded below) or with a positive penalty weight.
+
+    Every step pays at least ``floor + no_collision`` while the episode goes on and at least
+    ``r_end = floor + min(collision, offroad)`` on the step that ends it, so a return is a convex
+    combination ``(1 - gamma^k) * (floor + no_collision) / (1 - gamma) + gamma^k * r_end`` (``k`` steps,
+    then the end), at least the smaller of the two. Defaults (floor -3, gamma 0.99): -250.
+    """
+    w = spec.reward
+    if w.penalty_floor is None or max_return(spec, gamma) is None:
+        return None
+    floor = min(float(w.penalty_floor), 0.0)
+    return min((floor + w.no_collision) / (1.0 - gamma), floor + min(w.collision, w.offroad), 0.0)
+
+
 def _as_world_spec(spec: Any) -> WorldSpec:
     if isinstance(spec, WorldSpec):
         return spec
@@ -78,11 +94,13 @@ class IRP(DDPG):
         rollout; each plan (``a_t``'s first) is followed for this long. ``None`` (default) is the env's
         ``dt``, the paper's IRP; ``horizon`` gives RP's target. A multiple of ``dt`` in ``[dt, horizon]``.
         See ``docs/algorithm.md`` ("Re-planning period").
-    :param clip_bootstrap: clip the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` from above at
-        ``r_max / (1 - gamma)`` (:func:`max_return`), the largest return the reward can pay: a value above
-        it is the critic's extrapolation, which fed on itself and diverged in the learning checks even
-        with two critics (``docs/algorithm.md``, "Learning check"). Not in the paper; ``False`` is the
-        paper's target. Needs a reward bounded above (no positive penalty weight).
+    :param clip_bootstrap: clip the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` to the returns the reward
+        can pay: from above at ``r_max / (1 - gamma)`` (:func:`max_return`) and, with the reward's
+        ``penalty_floor``, from below at :func:`min_return` (-250 by default). A value outside is the
+        critic's extrapolation, which fed on itself and diverged in the learning checks even with two
+        critics, upward (``docs/algorithm.md``, "Learning check", 3) and downward (IRP+UP in the
+        scenario-2 grid). Not in the paper; ``False`` is the paper's target. Needs a reward bounded above
+        (no positive penalty weight); without a floor only the upper clip applies.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -92,7 +110,7 @@ class IRP(DDPG):
     #: completed episodes (most recent first) used for ``train/critic_error``
     critic_error_episodes: ClassVar[int] = 20
     critic_error_max_transitions: ClassVar[int] = 5000
-    #: ``train()`` warns when a target exceeds ``r_max / (1 - gamma)`` by more than this fraction of it
+    #: ``train()`` warns when a target leaves ``[min_return, max_return]`` by more than this fraction of the bound
     divergence_slack: ClassVar[float] = 0.1
 
     def __init__(
@@ -276,6 +294,7 @@ class IRP(DDPG):
             rollout_dtype=self.rollout_dtype,
             replan_steps=self.replan_steps,
             value_max=max_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
+            value_min=min_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
@@ -374,7 +393,8 @@ class IRP(DDPG):
         assert self._target_builder is not None
 
         actor_losses, critic_losses = [], []
-        target_means, target_maxes, predicted_means, collision_fracs, offroad_fracs, clipped_fracs = [], [], [], [], [], []
+        target_means, target_maxes, target_mins, predicted_means = [], [], [], []
+        collision_fracs, offroad_fracs, clipped_fracs = [], [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -409,6 +429,7 @@ class IRP(DDPG):
             n_valid = max(int(valid.sum()), 1)
             target_means.append(out.target.mean().item())
             target_maxes.append(out.target.max().item())
+            target_mins.append(out.target.min().item())
             predicted_means.append((out.predicted_return.sum() / n_valid).item())
             collision_fracs.append(out.ended_collision.sum().item() / n_valid)
             offroad_fracs.append(out.ended_offroad.sum().item() / n_valid)
@@ -420,32 +441,41 @@ class IRP(DDPG):
         self.logger.record("train/critic_loss", np.mean(critic_losses))
         self.logger.record("train/target_mean", np.mean(target_means))
         self.logger.record("train/target_max", np.max(target_maxes))
-        self._warn_if_diverging(float(np.max(target_maxes)))
+        self.logger.record("train/target_min", np.min(target_mins))
+        self._warn_if_diverging(float(np.max(target_maxes)), float(np.min(target_mins)))
         self.logger.record("train/predicted_return_mean", np.mean(predicted_means))
         self.logger.record("train/predicted_collision_frac", np.mean(collision_fracs))
         self.logger.record("train/predicted_offroad_frac", np.mean(offroad_fracs))
         if self.clip_bootstrap:
             self.logger.record("train/bootstrap_clipped_frac", np.mean(clipped_fracs))
 
-    def _warn_if_diverging(self, target_max: float) -> None:
-        """Warn (once per model) when a critic target exceeds the largest return the reward can pay
-        by more than ``divergence_slack`` (a fraction of it).
+    def _warn_if_diverging(self, target_max: float, target_min: float = -np.inf) -> None:
+        """Warn (once per model) when a critic target leaves the returns the reward can pay by more than
+        ``divergence_slack`` (a fraction of the bound).
 
         With every penalty weight ``<= 0`` a step pays at most ``r_max = max(no_collision, collision,
-        offroad)``, so no return exceeds ``r_max / (1 - gamma)``; a target above it is the critic's
-        extrapolation feeding on itself (the bootstrap ``Q'(o_H', pi'(o_H'))`` at predicted states the
-        buffer never visits, see ``docs/algorithm.md``, "Learning check", 3).
+        offroad)``, so no return exceeds ``r_max / (1 - gamma)``; with a ``penalty_floor`` none is below
+        :func:`min_return`. A target outside is the critic's extrapolation feeding on itself (the
+        bootstrap ``Q'(o_H', pi'(o_H'))`` at predicted states the buffer never visits, see
+        ``docs/algorithm.md``, "Learning check", 3). The upward case shows up without a clip
+        (``clip_bootstrap=False``); a downward one also with it, when the floor is off.
         """
         if self._warned_divergence or self._world_spec is None:
             return
-        bound = max_return(self._world_spec, self.gamma)
+        upper = max_return(self._world_spec, self.gamma)
+        lower = min_return(self._world_spec, self.gamma)
         # 10 % of slack: near the bound (a policy that earns ~r_max every step), the critic's own
         # approximation error puts single targets slightly above it (50.1-52 measured) without diverging
-        if bound is not None and target_max > bound + self.divergence_slack * abs(bound):
+        message = None
+        if upper is not None and target_max > upper + self.divergence_slack * abs(upper):
+            message = f"a critic target ({target_max:.3g}) exceeds the largest achievable return "
+            message += f"r_max / (1 - gamma) = {upper:.3g}"
+        elif lower is not None and target_min < lower - self.divergence_slack * abs(lower):
+            message = f"a critic target ({target_min:.3g}) is below the smallest achievable return {lower:.3g}"
+        if message is not None:
             self._warned_divergence = True
             warnings.warn(
-                f"IRP: a critic target ({target_max:.3g}) exceeds the largest achievable return "
-                f"r_max / (1 - gamma) = {bound:.3g} by more than {100 * self.divergence_slack:.0f}%: "
+                f"IRP: {message} by more than {100 * self.divergence_slack:.0f}%: "
                 "the critic is diverging. clip_bootstrap=True, clipped double Q "
                 "(policy_kwargs=dict(n_critics=2)) or a lower learning rate usually cure it; see docs/algorithm.md.",
                 stacklevel=2,

@@ -22,6 +22,8 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
   from above at ``value_max = r_max / (1 - gamma)``, the largest return the reward can pay (as HER clips
   its targets to the returns its reward allows). No true value exceeds it, so the clip only ever removes
   the critic's extrapolation error; with rewards ``<= r_max`` it bounds ``y`` by ``value_max`` too.
+  ``value_min`` (the smallest return, finite with the reward's ``penalty_floor``) clips it from below
+  in the same way: ``clamp(Q', value_min, value_max)``.
 * UP: ego and others at step ``k`` are Minkowski-inflated with the propagated covariances
   ``Sigma_k`` (``WorldSpec.covariances()[.][k]``) both in the observation ``o_k`` fed to the
   networks and in the collision check of ``g``.
@@ -69,7 +71,7 @@ class TargetOutput(NamedTuple):
     valid: th.Tensor  # bool: the real transition was not terminal (a predicted rollout was used)
     obs_h: th.Tensor  # [B, obs_dim] the observation o_{H'} the bootstrap is evaluated at (for diagnostics)
     ego_h: th.Tensor  # [B, 9] the predicted ego at H' (Minkowski-inflated l, w under UP)
-    clipped: th.Tensor  # bool: the bootstrap value Q'(o_H', .) was above value_max and was clipped
+    clipped: th.Tensor  # bool: the bootstrap value Q'(o_H', .) was outside [value_min, value_max] and was clipped
 
 
 def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
@@ -142,6 +144,8 @@ class TargetBuilder:
         (``1``, the default, is the paper's IRP: every step); ``1 <= replan_steps <= horizon_steps``
     :param value_max: upper clip of the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` (``None``: no clip);
         :func:`sb3_irp.irp.irp.max_return` gives the reward's bound ``r_max / (1 - gamma)``
+    :param value_min: lower clip of the bootstrap value (``None``: no clip); :func:`sb3_irp.irp.irp.min_return`
+        gives the reward's bound (finite with a ``penalty_floor``)
     """
 
     def __init__(
@@ -157,6 +161,7 @@ class TargetBuilder:
         rollout_dtype: str = "float32",
         replan_steps: int = 1,
         value_max: float | None = None,
+        value_min: float | None = None,
     ):
         if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
@@ -177,6 +182,11 @@ class TargetBuilder:
         if value_max is not None and not np.isfinite(float(value_max)):
             raise ValueError(f"value_max must be a finite number or None, got {value_max!r}")
         self.value_max = None if value_max is None else float(value_max)
+        if value_min is not None and not np.isfinite(float(value_min)):
+            raise ValueError(f"value_min must be a finite number or None, got {value_min!r}")
+        self.value_min = None if value_min is None else float(value_min)
+        if self.value_min is not None and self.value_max is not None and self.value_min > self.value_max:
+            raise ValueError(f"value_min ({value_min}) must not exceed value_max ({value_max})")
         self.device = th.device(device)
         self.dtype = dtype
         h = self.horizon_steps
@@ -273,11 +283,13 @@ class TargetBuilder:
         h = self.horizon_steps
         net_dtype = next(actor.parameters()).dtype
         q_h = self._q(actor, critic, obs_h.to(net_dtype)).to(r0.dtype)
-        if self.value_max is None:
-            clipped = th.zeros_like(done)
-        else:
-            clipped = q_h > self.value_max
-            q_h = q_h.clamp(max=self.value_max)
+        clipped = th.zeros_like(done)
+        if self.value_max is not None:
+            clipped = clipped | (q_h > self.value_max)
+        if self.value_min is not None:
+            clipped = clipped | (q_h < self.value_min)
+        if self.value_max is not None or self.value_min is not None:
+            q_h = q_h.clamp(min=self.value_min, max=self.value_max)
         if h > 1:
             rew, collided, offroad = reward(
                 egos[:, 1:h], egos[:, 2 : h + 1], others[:, 2 : h + 1], mask[:, None], road[:, None], self.spec

@@ -52,6 +52,15 @@ class RewardWeights:
     (reward < 0); one metre off the lane centre costs 0.1, a comfortable 1 m/s^2 costs 0.02 and a
     harsh 10 m/s^3 jerk 0.02, so comfort shapes but never dominates safety. A collision
     (or leaving the road) pays -5 and ends the episode, losing the ~+0.5/step stream as well.
+
+    ``penalty_floor`` (ours, not in the paper) saturates the sum of the six penalty terms from below:
+    ``R = max(penalties, penalty_floor) + bonus``. The paper's reward is unbounded below, because a far
+    goal reached quickly plans arbitrarily large accelerations and jerks; the car itself is limited to
+    +-5 m/s^2. A step the car can drive costs at most ~2 (5 m/s^2 and 100 m/s^3 on both axes: 0.6;
+    8 m off the lane centre: 0.8; standing at v_des = 14 m/s: 0.56), so the default floor of -3 only
+    caps plans the car cannot follow. It bounds every return below (``sb3_irp.irp.irp.min_return``),
+    which lets ``IRP`` clip the bootstrap value from below as well as from above. ``None``: the
+    paper's unbounded reward.
     """
 
     lat_acc: float = -0.02  # per m/s^2
@@ -63,6 +72,7 @@ class RewardWeights:
     no_collision: float = 0.5
     collision: float = -5.0
     offroad: float = -5.0
+    penalty_floor: float | None = -3.0  # per step; None: no floor (the paper's reward)
 
 
 @dataclass

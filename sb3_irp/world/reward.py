@@ -2,13 +2,15 @@
 
 For consecutive world states (ego ``e -> e'`` one policy step ``dt`` apart, others at the later step)::
 
-    R = w_lat_acc |d_ddot'| + w_lat_jerk |d_ddot' - d_ddot| / dt
+    P = w_lat_acc |d_ddot'| + w_lat_jerk |d_ddot' - d_ddot| / dt
       + w_long_acc |s_ddot'| + w_long_jerk |s_ddot' - s_ddot| / dt
-      + w_d |d'| + w_v |s_dot' - v_des| + r_c
+      + w_d |d'| + w_v |s_dot' - v_des|
+    R = max(P, penalty_floor) + r_c
 
 with ``r_c = collision`` if the ego box overlaps any present participant at ``s'``, else ``offroad``
 if the ego centre left ``[D_MIN, D_MAX]``, else ``no_collision``. Weights (negative penalties) live
-in :class:`~sb3_irp.world.layout.RewardWeights`. The speed term uses the longitudinal (progress)
+in :class:`~sb3_irp.world.layout.RewardWeights`; ``penalty_floor`` (ours; ``None`` drops it) bounds the
+penalties of plans the car cannot drive, hence every return, from below. The speed term uses the longitudinal (progress)
 speed ``s_dot``. The env calls this on the true world (batch of one); the learner on predicted
 worlds (batch x horizon), with Minkowski-inflated boxes under uncertainty propagation.
 """
@@ -49,6 +51,8 @@ def reward(
         + w.d * xp.abs(ego_next[..., EGO_D])
         + w.v * xp.abs(ego_next[..., EGO_S_DOT] - road[..., ROAD_V_DES])
     )
+    if w.penalty_floor is not None:
+        r = xp.maximum(r, xp.full_like(r, w.penalty_floor))
     collided = ego_collides(ego_next, others_next, mask)
     offroad = is_offroad(ego_next, road)
     bonus = xp.where(
