@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import torch as th
@@ -407,6 +409,12 @@ def _check_guard_skipping(builder, spec, actor, critic) -> None:
             for p in actor.parameters():  # in-place, like polyak_update
                 p.mul_(0.9)
         assert len(builder._warm) == 2  # one signature per batch size: the later calls skipped the guards
+        other_actor, other_critic = copy.deepcopy(actor), copy.deepcopy(critic)  # other objects: full guards
+        for p in other_actor.parameters():
+            p.mul_(0.9)
+        _assert_outputs_close(eager(samples, other_actor, other_critic), builder(samples, other_actor, other_critic))
+        assert len(builder._warm) == 1 and builder._warm_nets[0] is other_actor
+        _assert_outputs_close(eager(samples, actor, critic), builder(samples, actor, critic))
         builder.skip_guards = False
         samples = make_samples(spec, 64, seed=10, dtype=th.float32)
         _assert_outputs_close(eager(samples, actor, critic), builder(samples, actor, critic))

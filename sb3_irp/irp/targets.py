@@ -216,6 +216,8 @@ class TargetBuilder:
         #: skip dynamo's guard evaluation on calls whose signature was seen before (see ``__call__``)
         self.skip_guards = True
         self._warm: set[tuple] = set()
+        #: the networks the warm signatures were seen with; held, so that no other object can take their place
+        self._warm_nets: tuple | None = None
         if self.compile:
             self._compiled = {name: _CompiledOrEager(name, fn) for name, fn in self._eager.items()}
 
@@ -329,17 +331,20 @@ class TargetBuilder:
         dynamo's guards (~3 ms per batch, ~7% of an ``irp_up`` update on this CPU), although after the first
         call with a given batch shape, dtype and networks the same graphs always apply. Such repeated
         calls therefore run under ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``; any new
-        signature (another batch size, other networks, grad mode, autocast) runs with full guards first.
+        signature (another batch size, grad mode, autocast) runs with full guards first, and other network
+        objects forget every signature (they are compared by identity, and the last pair is held).
         """
         if not self.compile or not self.skip_guards:
             return self._targets(samples, actor_target, critic_target)
+        nets = (actor_target, critic_target)
+        if self._warm_nets is None or any(a is not b for a, b in zip(nets, self._warm_nets, strict=True)):
+            self._warm.clear()
+            self._warm_nets = nets
         key = (
             tuple(samples.ego.shape),
             tuple(samples.others.shape),
             samples.ego.dtype,
             samples.ego.device,
-            id(actor_target),
-            id(critic_target),
             next(actor_target.parameters()).dtype,
             th.is_grad_enabled(),
             th.is_autocast_enabled(samples.ego.device.type),
