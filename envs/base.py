@@ -284,6 +284,10 @@ def validate_config(config: dict[str, Any]) -> None:
         for name, value in c[group].items():
             _number(f"{group}.{name}", value, 0.0)
     for name, value in c["reward"].items():
+        if name == "penalty_floor":  # a per-step floor of the penalties (<= 0), or None: the paper's reward
+            if value is not None:
+                _number("reward.penalty_floor", value, hi=0.0)
+            continue
         _number(f"reward.{name}", value)
     r = c["action_ranges"]
     t_min = _number("action_ranges.t_min", r["t_min"], 0.0, lo_open=True)

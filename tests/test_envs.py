@@ -441,6 +441,9 @@ def test_config_errors_name_the_key():
         make("irp-traffic-v0", max_others=0)
     with pytest.raises(ValueError, match="duration"):
         make("irp-traffic-v0", duration=float("nan"))
+    with pytest.raises(ValueError, match=r"reward\.penalty_floor.*0\.5"):
+        make("irp-traffic-v0", reward={"penalty_floor": 0.5})
+    assert make("irp-traffic-v0", reward={"penalty_floor": None}).unwrapped.world_spec.reward.penalty_floor is None
     env = make("irp-traffic-v0")
     with pytest.raises(ValueError, match="typo"):
         env.reset(options={"config": {"typo": 3}})
