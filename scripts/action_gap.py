@@ -1,6 +1,12 @@
 """How much does a trained critic's ``Q(s, a)`` depend on the action? (the action gap)
 
     python scripts/action_gap.py MODEL.zip --config '{"policy_frequency": 5}'
+    python scripts/action_gap.py runs/s1e/ddpg/irp-obstacles-v0_1/irp-obstacles-v0.zip --algo ddpg
+
+``--algo`` loads a zoo model (``ddpg``, ``rp``, ``irp``, ``irp_up``; not ``ddpg_control``, whose actions
+are no goals) with the env config it was trained with; without it, an ``IRP`` model of
+``check_learning.py --save`` and ``--config``. The goal baseline (``ddpg``) bootstraps at the real next
+state, so its action also drives the car for one ``dt`` only: its gap is the yardstick for IRP's.
 
 DDPG improves the actor along ``dQ/da`` at ``a = pi(s)``; when ``Q(s, .)`` is flat next to its
 state-to-state spread, that gradient is mostly fitting noise. With a goal re-planned every policy
@@ -77,6 +83,7 @@ def main() -> None:
     parser.add_argument("model", help="a model saved by IRP.save (e.g. check_learning.py --save)")
     parser.add_argument("--env", default="irp-obstacles-v0")
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON), as in training")
+    parser.add_argument("--algo", default=None, help="zoo algorithm of MODEL (ddpg, rp, irp, irp_up)")
     parser.add_argument("--states", type=int, default=512)
     parser.add_argument("--grid", type=int, default=21)
     parser.add_argument("--noise", type=float, default=0.3)
@@ -85,8 +92,24 @@ def main() -> None:
     if args.states < 2 or args.grid < 2:
         parser.error("--states and --grid must be at least 2")
     th.set_num_threads(1)
-    model = IRP.load(args.model, device="cpu")
-    obs = visited_states(model, args.env, args.config, args.states, args.noise, args.seed)
+    config = args.config
+    if args.algo is None:
+        model = IRP.load(args.model, device="cpu")
+    else:
+        from stable_baselines3.common.vec_env import DummyVecEnv
+
+        from sb3_irp.evaluate import load_model, training_env_kwargs
+        from sb3_irp.zoo.algos import register_algorithms
+        from sb3_irp.zoo.cli import check_algo
+
+        register_algorithms()
+
+        if args.algo == "ddpg_control":
+            parser.error("ddpg_control outputs control commands, not goals: no action gap along (T, d, s, v)")
+        config = {**training_env_kwargs(args.model).get("config", {}), **args.config}
+        env = gym.make(args.env, config=config)
+        model = load_model(check_algo(args.algo), args.model, DummyVecEnv([lambda: env]), "cpu")
+    obs = visited_states(model, args.env, config, args.states, args.noise, args.seed)
     print(json.dumps({"model": args.model, **action_gap(model, obs, args.grid)}, indent=1))
 
 
