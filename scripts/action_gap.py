@@ -78,6 +78,26 @@ def action_gap(model: IRP, obs: np.ndarray, grid: int) -> dict[str, object]:
     return out
 
 
+def load(path: str, algo: str | None, env_id: str, config: dict) -> tuple[object, dict]:
+    """The model at ``path`` and the env config to visit states with.
+
+    ``algo=None``: an :class:`IRP` of ``check_learning.py --save`` and ``config`` as given. A zoo name: that
+    zoo class, with the env config saved at training time updated by ``config``.
+    """
+    if algo is None:
+        return IRP.load(path, device="cpu"), config
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_irp.evaluate import load_model, training_env_kwargs
+    from sb3_irp.zoo.algos import register_algorithms
+    from sb3_irp.zoo.cli import check_algo
+
+    register_algorithms()
+    config = {**training_env_kwargs(path).get("config", {}), **config}
+    env = gym.make(env_id, config=config)
+    return load_model(check_algo(algo), path, DummyVecEnv([lambda: env]), "cpu"), config
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model", help="a model saved by IRP.save (e.g. check_learning.py --save)")
@@ -92,23 +112,9 @@ def main() -> None:
     if args.states < 2 or args.grid < 2:
         parser.error("--states and --grid must be at least 2")
     th.set_num_threads(1)
-    config = args.config
-    if args.algo is None:
-        model = IRP.load(args.model, device="cpu")
-    else:
-        from stable_baselines3.common.vec_env import DummyVecEnv
-
-        from sb3_irp.evaluate import load_model, training_env_kwargs
-        from sb3_irp.zoo.algos import register_algorithms
-        from sb3_irp.zoo.cli import check_algo
-
-        register_algorithms()
-
-        if args.algo == "ddpg_control":
-            parser.error("ddpg_control outputs control commands, not goals: no action gap along (T, d, s, v)")
-        config = {**training_env_kwargs(args.model).get("config", {}), **args.config}
-        env = gym.make(args.env, config=config)
-        model = load_model(check_algo(args.algo), args.model, DummyVecEnv([lambda: env]), "cpu")
+    if args.algo == "ddpg_control":
+        parser.error("ddpg_control outputs control commands, not goals: no action gap along (T, d, s, v)")
+    model, config = load(args.model, args.algo, args.env, args.config)
     obs = visited_states(model, args.env, config, args.states, args.noise, args.seed)
     print(json.dumps({"model": args.model, **action_gap(model, obs, args.grid)}, indent=1))
 

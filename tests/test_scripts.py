@@ -54,6 +54,26 @@ def test_ou_noise_has_the_requested_std_and_correlation_time():
         exploration_noise("pink", 0.3, 1.0, 0.1)
 
 
+def test_action_gap_loads_a_zoo_goal_baseline_with_its_training_config(tmp_path):
+    """``action_gap.load(path, "ddpg", ...)``: the zoo's Baseline 2 class, the same actions as the saved model,
+    and the env config it was trained with (here perfect tracking) unless overridden."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_irp.zoo.algos import register_algorithms
+
+    module = load_script("action_gap.py")
+    cls = register_algorithms()["ddpg"]
+    model = cls("MlpPolicy", DummyVecEnv([exact_env]), buffer_size=100, learning_starts=10, seed=0)
+    path = str(tmp_path / "ddpg_goal.zip")
+    model.save(path)
+    loaded, config = module.load(path, "ddpg", "irp-obstacles-v0", {"traffic_count": 0})
+    assert type(loaded) is cls and config["perfect_tracking"] is True and config["traffic_count"] == 0
+    obs = module.visited_states(loaded, "irp-obstacles-v0", config, 4, 0.0, 0)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    out = module.action_gap(loaded, obs, grid=5)
+    assert set(out["q_range_over_action"]) == {"T", "d", "s", "v"} and out["states"] == 4
+
+
 def test_action_gap_script_measures_a_known_critic():
     """scripts/action_gap.py on a critic replaced by ``Q(s, a) = -10 (a_d - 0.5)^2``: along ``d`` the
     range over ``[-1, 1]`` is 22.5, every other dimension is flat, and a policy at ``a_d = -1`` is
