@@ -449,7 +449,7 @@ class IRP(DDPG):
         if self.clip_bootstrap:
             self.logger.record("train/bootstrap_clipped_frac", np.mean(clipped_fracs))
 
-    def _warn_if_diverging(self, target_max: float, target_min: float = -np.inf) -> None:
+    def _warn_if_diverging(self, target_max: float, target_min: float) -> None:
         """Warn (once per model) when a critic target leaves the returns the reward can pay by more than
         ``divergence_slack`` (a fraction of the bound).
 
