@@ -138,3 +138,43 @@ def test_prediction_error_script_irp_predicts_the_exact_closed_loop(tmp_path, ca
         script.main(["model.zip", "--untrained"])
     with pytest.raises(SystemExit, match="goal-action"):
         script.main(["--untrained", "--config", json.dumps({"action": "control"})])
+
+
+def test_target_sweep_matches_a_per_sample_reference():
+    """scripts/target_sweep.py with a one-step RP target and a constant target critic ``C``: along every
+    action line ``y(s, a) = R_{t,dt}(a) + gamma C``, with ``R`` the world model's first reward, which a
+    per-sample numpy loop recomputes; the constant online critic is flat (spread 0, no correlation)."""
+    from sb3_irp.world import advance, goal_from_action, plan, reward
+
+    module = load_script("target_sweep.py")
+    model = IRP("MlpPolicy", exact_env(), prediction="rp", horizon=0.1, learning_starts=10, buffer_size=100)
+    model.compile_targets = False
+    model._build_targets()
+    with th.no_grad():
+        for critic in (model.critic, model.critic_target):
+            for q in critic.q_networks:
+                q[-1].weight.zero_()
+                q[-1].bias.fill_(3.0)
+    obs, world = module.visited_worlds(model, "irp-obstacles-v0", EXACT, 5, 0.3, 0)
+    assert obs.shape[0] == 5 and world["ego"].shape == (5, 9)
+    grid = 5
+    out = module.target_sweep(model, obs, world, grid)
+    spec, values = model.world_spec, np.linspace(-1.0, 1.0, grid)
+    with th.no_grad():
+        a_pi = model.actor(th.as_tensor(obs)).numpy().astype(np.float64)
+    for j, name in enumerate(module.DIMS):
+        spreads = []
+        for i in range(5):
+            ego = world["ego"][i].astype(np.float64)
+            ys = []
+            for v in values:
+                a = a_pi[i].copy()
+                a[j] = v
+                ego1 = advance(ego, plan(ego, goal_from_action(a, ego, spec)), np.float64(spec.dt))
+                oth = world["others"][i][:, 1].astype(np.float64)
+                r, _, _ = reward(ego, ego1, oth, world["mask"][i].astype(np.float64), world["road"][i].astype(np.float64), spec)
+                ys.append(float(r) + model.gamma * 3.0)
+            spreads.append(max(ys) - min(ys))
+        assert out[name]["target_spread"] == pytest.approx(np.mean(spreads), abs=1e-3), name
+        assert out[name]["critic_spread"] == pytest.approx(0.0, abs=1e-6) and out[name]["corr"] == 0.0
+    assert any(out[name]["target_spread"] > 1e-3 for name in module.DIMS)  # the first reward does depend on a
