@@ -78,8 +78,16 @@ def target_sweep(model, obs: np.ndarray, world: dict, grid: int) -> dict[str, ob
         a = a.reshape(-1, 4)
         ego, others, mask, road = rep(w["ego"]), rep(w["others"]), rep(w["mask"]), rep(w["road"])
         samples = WorldReplayBufferSamples(
-            rep(o), a, rep(o), th.zeros(n * grid, 1), first_reward(ego, a, others, mask, road, spec),
-            None, ego, others, mask, road,
+            rep(o),
+            a,
+            rep(o),
+            th.zeros(n * grid, 1),
+            first_reward(ego, a, others, mask, road, spec),
+            None,
+            ego,
+            others,
+            mask,
+            road,
         )
         y = builder(samples, model.actor_target, model.critic_target).target.reshape(n, grid)
         q = th.cat(model.critic(rep(o), a), dim=1).min(dim=1).values.reshape(n, grid)

@@ -171,8 +171,8 @@ def test_target_sweep_matches_a_per_sample_reference():
                 a = a_pi[i].copy()
                 a[j] = v
                 ego1 = advance(ego, plan(ego, goal_from_action(a, ego, spec)), np.float64(spec.dt))
-                oth = world["others"][i][:, 1].astype(np.float64)
-                r, _, _ = reward(ego, ego1, oth, world["mask"][i].astype(np.float64), world["road"][i].astype(np.float64), spec)
+                oth, mask, road = (world[k][i].astype(np.float64) for k in ("others", "mask", "road"))
+                r, _, _ = reward(ego, ego1, oth[:, 1], mask, road, spec)
                 ys.append(float(r) + model.gamma * 3.0)
             spreads.append(max(ys) - min(ys))
         assert out[name]["target_spread"] == pytest.approx(np.mean(spreads), abs=1e-3), name
