@@ -33,23 +33,33 @@ import torch as th
 
 import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp import IRP
+from sb3_irp.irp.buffer import WORLD_KEYS
 
 DIMS = ("T", "d", "s", "v")
 
 
-def visited_states(model: IRP, env_id: str, config: dict, n: int, noise: float, seed: int) -> np.ndarray:
+def visited_worlds(model, env_id: str, config: dict, n: int, noise: float, seed: int) -> tuple[np.ndarray, dict]:
+    """``n`` observations ``[n, obs_dim]`` visited by the deterministic policy plus Gaussian noise ``noise``,
+    and their worlds (``info["world"]`` stacked: a dict of ``[n, ...]`` arrays, as the replay buffer stores them)."""
     env = gym.make(env_id, config=config)
     rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    out = []
-    while len(out) < n:
-        out.append(obs)
+    obs, info = env.reset(seed=seed)
+    observations, worlds = [], []
+    while len(observations) < n:
+        observations.append(obs)
+        worlds.append({k: np.asarray(info["world"][k]) for k in WORLD_KEYS})
         action, _ = model.predict(obs, deterministic=True)
         action = np.clip(action + noise * rng.standard_normal(action.shape), -1.0, 1.0)
-        obs, _, terminated, truncated, _ = env.step(action)
+        obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
-            obs, _ = env.reset(seed=int(rng.integers(1 << 30)))
-    return np.asarray(out, dtype=np.float32)
+            obs, info = env.reset(seed=int(rng.integers(1 << 30)))
+    world = {k: np.stack([w[k] for w in worlds]) for k in WORLD_KEYS}
+    return np.asarray(observations, dtype=np.float32), world
+
+
+def visited_states(model: IRP, env_id: str, config: dict, n: int, noise: float, seed: int) -> np.ndarray:
+    """The observations of :func:`visited_worlds`."""
+    return visited_worlds(model, env_id, config, n, noise, seed)[0]
 
 
 @th.no_grad()

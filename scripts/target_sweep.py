@@ -26,33 +26,14 @@ from __future__ import annotations
 import argparse
 import json
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 
 import envs  # noqa: F401  (registers the gymnasium ids)
-from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBufferSamples
+from sb3_irp.irp.buffer import WorldReplayBufferSamples
 from sb3_irp.world import advance, goal_from_action, plan, reward
 
 DIMS = ("T", "d", "s", "v")
-
-
-def visited_worlds(model, env_id: str, config: dict, n: int, noise: float, seed: int):
-    """``n`` observations ``[n, obs_dim]`` and their worlds (dict of ``[n, ...]`` arrays)."""
-    env = gym.make(env_id, config=config)
-    rng = np.random.default_rng(seed)
-    obs, info = env.reset(seed=seed)
-    observations, worlds = [], []
-    while len(observations) < n:
-        observations.append(obs)
-        worlds.append({k: np.asarray(info["world"][k]) for k in WORLD_KEYS})
-        action, _ = model.predict(obs, deterministic=True)
-        action = np.clip(action + noise * rng.standard_normal(action.shape), -1.0, 1.0)
-        obs, _, terminated, truncated, info = env.step(action)
-        if terminated or truncated:
-            obs, info = env.reset(seed=int(rng.integers(1 << 30)))
-    world = {k: np.stack([w[k] for w in worlds]) for k in WORLD_KEYS}
-    return np.asarray(observations, dtype=np.float32), world
 
 
 def first_reward(ego, action, others, mask, road, spec) -> th.Tensor:
@@ -120,7 +101,7 @@ def main() -> None:
     if args.algo in ("ddpg", "ddpg_control"):
         parser.error(f"{args.algo} has no model-based target to sweep")
     th.set_num_threads(1)
-    from action_gap import load  # the same loader (sibling script)
+    from action_gap import load, visited_worlds  # the same loader and state visits (sibling script)
 
     model, config = load(args.model, args.algo, args.env, args.config)
     obs, world = visited_worlds(model, args.env, config, args.states, args.noise, args.seed)

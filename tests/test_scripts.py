@@ -155,7 +155,7 @@ def test_target_sweep_matches_a_per_sample_reference():
             for q in critic.q_networks:
                 q[-1].weight.zero_()
                 q[-1].bias.fill_(3.0)
-    obs, world = module.visited_worlds(model, "irp-obstacles-v0", EXACT, 5, 0.3, 0)
+    obs, world = load_script("action_gap.py").visited_worlds(model, "irp-obstacles-v0", EXACT, 5, 0.3, 0)
     assert obs.shape[0] == 5 and world["ego"].shape == (5, 9)
     grid = 5
     out = module.target_sweep(model, obs, world, grid)
