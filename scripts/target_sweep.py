@@ -14,11 +14,22 @@ line it evaluates:
   un-inflated world, because the env paid a reward only for the action that was taken;
 * the online critic ``Q(s, a)`` (the minimum over its critics, as the target uses).
 
-Per dimension it prints the mean over states of the spread ``max - min`` of ``y`` and of ``Q``, the
-mean correlation between ``y`` and ``Q`` along the line, and for each of the two the share of states
-whose best value lies at a bound (the first or the last grid point). If ``y`` is flat or peaks inside
-while ``Q`` peaks at a bound, the critic extrapolates; if ``y`` itself peaks at the bound, the target
-does.
+Per dimension it prints (:func:`line_stats`) the mean over states of the spread ``max - min`` of ``y``
+and of ``Q``, the mean correlation between ``y`` and ``Q`` along the line, and for each of the two the
+share of states whose best value lies at a bound (the first or the last grid point). If ``y`` is flat or
+peaks inside while ``Q`` peaks at a bound, the critic extrapolates; if ``y`` itself peaks at the bound,
+the target does. Why it does, the remaining figures tell apart:
+
+* ``target_r2_linear``: the median over states of the R^2 of an affine fit ``y ~ c0 + c1 a_j``. Near 1,
+  ``y`` is affine along the line, and an affine function always peaks at a bound;
+* ``rollout_end_flips``: the share of lines along which the predicted rollout's ending (a predicted
+  collision or leaving the road) changes: a knife edge, where ``y`` jumps;
+* ``best_minus_anchor``: the mean ``|argmax_a y - a_anchor|`` along the line, with ``a_anchor`` the
+  policy's own action on that dimension. Near 0, the target prefers what the policy already does.
+
+``--rollout-model OTHER`` swaps the networks the target runs: ``pi'`` and ``Q'`` (re-planning and bootstrap)
+are OTHER's, and the lines are anchored at OTHER's actor, on the states MODEL's policy visits. With an
+unsaturated ``pi'`` (an RP model) this asks whether an IRP target peaks at ``pi'``'s goal or at the bounds.
 """
 
 from __future__ import annotations
@@ -43,13 +54,45 @@ def first_reward(ego, action, others, mask, road, spec) -> th.Tensor:
     return r[:, None]
 
 
+def line_stats(y: th.Tensor, q: th.Tensor, ends: th.Tensor, values: th.Tensor, anchor: th.Tensor) -> dict:
+    """Statistics of ``n`` action lines: target ``y [n, grid]``, critic ``q [n, grid]``, the predicted
+    rollout's ending ``ends [n, grid]`` (bool), the swept ``values [grid]`` and the anchor action ``[n]``."""
+    grid = len(values)
+    yc, qc = y - y.mean(1, keepdim=True), q - q.mean(1, keepdim=True)
+    corr = (yc * qc).sum(1) / (yc.norm(dim=1) * qc.norm(dim=1)).clamp_min(1e-12)
+    at_bound = lambda v: float(((v.argmax(1) == 0) | (v.argmax(1) == grid - 1)).float().mean())  # noqa: E731
+    # affine least squares along each line, in float64: R^2 = 1 - SS_res / SS_tot (1 for a flat line)
+    x = values.double() - values.double().mean()
+    yd = y.double() - y.double().mean(1, keepdim=True)
+    slope = (yd * x).sum(1) / (x * x).sum()
+    ss_res, ss_tot = (yd - slope[:, None] * x).pow(2).sum(1), yd.pow(2).sum(1)
+    r2 = th.where(ss_tot > 1e-12, 1.0 - ss_res / ss_tot.clamp_min(1e-12), th.ones_like(ss_tot))
+    return {
+        "target_mean": float(y.mean()),
+        "target_spread": float((y.max(1).values - y.min(1).values).mean()),
+        "critic_spread": float((q.max(1).values - q.min(1).values).mean()),
+        "corr": float(corr.mean()),
+        "target_best_at_bound": at_bound(y),
+        "critic_best_at_bound": at_bound(q),
+        "target_r2_linear": float(r2.median()),
+        "rollout_end_flips": float((ends[:, 1:] != ends[:, :-1]).any(1).float().mean()),
+        "best_minus_anchor": float((values[y.argmax(1)] - anchor).abs().mean()),
+    }
+
+
 @th.no_grad()
-def target_sweep(model, obs: np.ndarray, world: dict, grid: int) -> dict[str, object]:
+def target_sweep(model, obs: np.ndarray, world: dict, grid: int, rollout_model=None) -> dict[str, object]:
+    """Sweep every action dimension of the states ``obs`` / ``world`` (see the module docstring).
+
+    ``rollout_model``: the model whose ``actor_target``/``critic_target`` the target runs and whose actor
+    anchors the lines (default: ``model``); ``model``'s target builder and online critic are used either way.
+    """
     builder, spec = model._target_builder, model.world_spec
+    nets = model if rollout_model is None else rollout_model
     n = len(obs)
     o = th.as_tensor(obs)
     w = {k: th.as_tensor(np.asarray(v, dtype=np.float32)) for k, v in world.items()}
-    a_pi = model.actor(o)
+    a_pi = nets.actor(o)
     values = th.linspace(-1.0, 1.0, grid)
     rep = lambda x: x.repeat_interleave(grid, dim=0)  # noqa: E731  [n * grid, ...], grid-major per state
     out: dict[str, object] = {"states": n, "grid": grid}
@@ -70,18 +113,11 @@ def target_sweep(model, obs: np.ndarray, world: dict, grid: int) -> dict[str, ob
             mask,
             road,
         )
-        y = builder(samples, model.actor_target, model.critic_target).target.reshape(n, grid)
+        t = builder(samples, nets.actor_target, nets.critic_target)
+        y = t.target.reshape(n, grid)
         q = th.cat(model.critic(rep(o), a), dim=1).min(dim=1).values.reshape(n, grid)
-        yc, qc = y - y.mean(1, keepdim=True), q - q.mean(1, keepdim=True)
-        corr = (yc * qc).sum(1) / (yc.norm(dim=1) * qc.norm(dim=1)).clamp_min(1e-12)
-        at_bound = lambda v: float(((v.argmax(1) == 0) | (v.argmax(1) == grid - 1)).float().mean())  # noqa: E731
-        out[name] = {
-            "target_spread": float((y.max(1).values - y.min(1).values).mean()),
-            "critic_spread": float((q.max(1).values - q.min(1).values).mean()),
-            "corr": float(corr.mean()),
-            "target_best_at_bound": at_bound(y),
-            "critic_best_at_bound": at_bound(q),
-        }
+        ends = (t.ended_collision | t.ended_offroad).reshape(n, grid)
+        out[name] = line_stats(y, q, ends, values, a_pi[:, j])
     return out
 
 
@@ -91,6 +127,8 @@ def main() -> None:
     parser.add_argument("--env", default="irp-obstacles-v0")
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
     parser.add_argument("--algo", default=None, help="zoo algorithm of MODEL (rp, irp, irp_up)")
+    parser.add_argument("--rollout-model", default=None, help="run the target with this model's pi' and Q' instead")
+    parser.add_argument("--rollout-algo", default=None, help="zoo algorithm of --rollout-model")
     parser.add_argument("--states", type=int, default=256)
     parser.add_argument("--grid", type=int, default=11)
     parser.add_argument("--noise", type=float, default=0.3)
@@ -104,8 +142,19 @@ def main() -> None:
     from action_gap import load, visited_worlds  # the same loader and state visits (sibling script)
 
     model, config = load(args.model, args.algo, args.env, args.config)
+    other = None
+    if args.rollout_model is not None:
+        if args.rollout_algo in ("ddpg", "ddpg_control"):
+            parser.error(f"--rollout-algo {args.rollout_algo}: the rollout needs a goal policy of the same env (rp, irp, irp_up)")
+        other, _ = load(args.rollout_model, args.rollout_algo, args.env, args.config)
+        if other.observation_space.shape != model.observation_space.shape:
+            parser.error(
+                f"--rollout-model observes {other.observation_space.shape}, MODEL {model.observation_space.shape}: "
+                "the two must come from the same env and uncertainty setting"
+            )
     obs, world = visited_worlds(model, args.env, config, args.states, args.noise, args.seed)
-    print(json.dumps({"model": args.model, **target_sweep(model, obs, world, args.grid)}, indent=1))
+    result = target_sweep(model, obs, world, args.grid, rollout_model=other)
+    print(json.dumps({"model": args.model, "rollout_model": args.rollout_model or args.model, **result}, indent=1))
 
 
 if __name__ == "__main__":

@@ -162,19 +162,63 @@ def test_target_sweep_matches_a_per_sample_reference():
     spec, values = model.world_spec, np.linspace(-1.0, 1.0, grid)
     with th.no_grad():
         a_pi = model.actor(th.as_tensor(obs)).numpy().astype(np.float64)
-    for j, name in enumerate(module.DIMS):
-        spreads = []
-        for i in range(5):
-            ego = world["ego"][i].astype(np.float64)
-            ys = []
-            for v in values:
-                a = a_pi[i].copy()
-                a[j] = v
-                ego1 = advance(ego, plan(ego, goal_from_action(a, ego, spec)), np.float64(spec.dt))
-                oth, mask, road = (world[k][i].astype(np.float64) for k in ("others", "mask", "road"))
-                r, _, _ = reward(ego, ego1, oth[:, 1], mask, road, spec)
-                ys.append(float(r) + model.gamma * 3.0)
-            spreads.append(max(ys) - min(ys))
-        assert out[name]["target_spread"] == pytest.approx(np.mean(spreads), abs=1e-3), name
-        assert out[name]["critic_spread"] == pytest.approx(0.0, abs=1e-6) and out[name]["corr"] == 0.0
+    # the same states, with the target networks of a second model whose constant target critic is 7
+    other = IRP("MlpPolicy", exact_env(), prediction="rp", horizon=0.1, learning_starts=10, buffer_size=100, seed=1)
+    with th.no_grad():
+        for q in other.critic_target.q_networks:
+            q[-1].weight.zero_()
+            q[-1].bias.fill_(7.0)
+        a_other = other.actor(th.as_tensor(obs)).numpy().astype(np.float64)
+    swapped = module.target_sweep(model, obs, world, grid, rollout_model=other)
+    for result, anchor, const in ((out, a_pi, 3.0), (swapped, a_other, 7.0)):
+        for j, name in enumerate(module.DIMS):
+            spreads, means, r2s, best_gaps = [], [], [], []
+            for i in range(5):
+                ego = world["ego"][i].astype(np.float64)
+                ys = []
+                for v in values:
+                    a = anchor[i].copy()  # the line runs through the rollout model's own action
+                    a[j] = v
+                    ego1 = advance(ego, plan(ego, goal_from_action(a, ego, spec)), np.float64(spec.dt))
+                    oth, mask, road = (world[k][i].astype(np.float64) for k in ("others", "mask", "road"))
+                    r, _, _ = reward(ego, ego1, oth[:, 1], mask, road, spec)
+                    ys.append(float(r) + model.gamma * const)
+                ys = np.array(ys)
+                spreads.append(ys.max() - ys.min())
+                means.append(ys.mean())
+                fit = np.polyval(np.polyfit(values, ys, 1), values)
+                tot = ((ys - ys.mean()) ** 2).sum()
+                r2s.append(1.0 - ((ys - fit) ** 2).sum() / tot if tot > 1e-12 else 1.0)
+                best_gaps.append(abs(values[ys.argmax()] - anchor[i, j]))
+            assert result[name]["target_spread"] == pytest.approx(np.mean(spreads), abs=1e-3), name
+            assert result[name]["target_mean"] == pytest.approx(np.mean(means), abs=1e-3), name
+            assert result[name]["target_r2_linear"] == pytest.approx(np.median(r2s), abs=2e-2), name
+            assert result[name]["best_minus_anchor"] == pytest.approx(np.mean(best_gaps), abs=1e-6), name
+            assert result[name]["critic_spread"] == pytest.approx(0.0, abs=1e-6) and result[name]["corr"] == 0.0
+            assert result[name]["rollout_end_flips"] == 0.0  # a one-step target has no predicted ending
     assert any(out[name]["target_spread"] > 1e-3 for name in module.DIMS)  # the first reward does depend on a
+    # the swapped critic's constant moves every target by gamma * (7 - 3), beyond what the anchor can
+    assert swapped["T"]["target_mean"] - out["T"]["target_mean"] == pytest.approx(model.gamma * 4.0, abs=0.5)
+
+
+def test_target_sweep_line_statistics():
+    """``line_stats`` on hand-made lines: an affine line has R^2 = 1 and its best value at a bound, a
+    parabola peaking at the anchor has R^2 ~ 0 and its best at the anchor; flips count lines whose
+    predicted ending changes; the correlation of ``y`` with ``-y`` is -1."""
+    module = load_script("target_sweep.py")
+    values = th.linspace(-1.0, 1.0, 5)
+    y = th.stack([2.0 * values + 1.0, -(values**2), -(values - 0.5).abs()])  # affine, parabola, kink at 0.5
+    ends = th.tensor([[False] * 5, [False, False, True, True, True], [True] * 5])
+    anchor = th.tensor([0.0, 0.0, 0.5])
+    stats = module.line_stats(y, -y, ends, values, anchor)
+    r2_parabola = 0.0  # symmetric about 0: the fitted slope is 0
+    x, k = values.numpy(), -np.abs(values.numpy() - 0.5)
+    fit = np.polyval(np.polyfit(x, k, 1), x)
+    r2_kink = 1.0 - ((k - fit) ** 2).sum() / ((k - k.mean()) ** 2).sum()
+    assert stats["target_r2_linear"] == pytest.approx(np.median([1.0, r2_parabola, r2_kink]), abs=1e-6)
+    assert stats["target_best_at_bound"] == pytest.approx(1 / 3)  # only the affine line
+    assert stats["critic_best_at_bound"] == 1.0  # -y: the affine line at -1, the parabola and the kink at the ends
+    assert stats["rollout_end_flips"] == pytest.approx(1 / 3)
+    assert stats["best_minus_anchor"] == pytest.approx((1.0 + 0.0 + 0.0) / 3)
+    assert stats["corr"] == pytest.approx(-1.0)
+    assert stats["target_spread"] == pytest.approx((4.0 + 1.0 + 1.5) / 3)
