@@ -145,7 +145,9 @@ def main() -> None:
     other = None
     if args.rollout_model is not None:
         if args.rollout_algo in ("ddpg", "ddpg_control"):
-            parser.error(f"--rollout-algo {args.rollout_algo}: the rollout needs a goal policy of the same env (rp, irp, irp_up)")
+            parser.error(
+                f"--rollout-algo {args.rollout_algo}: the rollout needs a goal policy of the same env (rp, irp, irp_up)"
+            )
         other, _ = load(args.rollout_model, args.rollout_algo, args.env, args.config)
         if other.observation_space.shape != model.observation_space.shape:
             parser.error(

@@ -128,6 +128,32 @@ def test_past_horizon_holds_goal_state_and_bellman_replan():
     np.testing.assert_allclose(evaluate(p2, tau), evaluate(p, tau + 0.4), atol=1e-6)
 
 
+def test_state_after_one_step_is_affine_in_the_goal_along_d_s_v():
+    """Why an IRP target is affine along d, s and v (``docs/algorithm.md``, "Learning check", 11): for a
+    fixed ``T`` the quintics' coefficients are linear in the goal, and ``goal_from_action`` is affine in each
+    of the actions' d, s and v components (the others held), so the ego after one ``dt`` along the plan is
+    an affine function of that component. Along ``T`` it is not (second differences far from 0)."""
+    rng = np.random.default_rng(7)
+    n, values = 40, np.linspace(-1.0, 1.0, 5)
+    ego = random_ego(rng, n)
+    base = rng.uniform(-0.9, 0.9, (n, 4))
+    fields = [L.EGO_S, L.EGO_D, L.EGO_D_DOT, L.EGO_D_DDOT, L.EGO_S_DOT, L.EGO_S_DDOT]
+    second_diff = {}
+    for j in range(4):
+        states = []
+        for v in values:
+            a = base.copy()
+            a[:, j] = v
+            states.append(advance(ego, plan(ego, goal_from_action(a, ego, SPEC)), np.full(n, SPEC.dt))[:, fields])
+        states = np.stack(states, axis=1)  # [n, 5, fields]
+        second_diff[j] = np.abs(states[:, 2:] - 2.0 * states[:, 1:-1] + states[:, :-2]).max()
+        spread = np.abs(states[:, -1] - states[:, 0]).max()
+        assert spread > 1e-3, j  # the action does move the state
+    for j in (1, 2, 3):
+        assert second_diff[j] < 1e-9, (j, second_diff[j])
+    assert second_diff[0] > 1e-4
+
+
 def test_action_goal_roundtrip_and_clipping():
     rng = np.random.default_rng(3)
     ego = random_ego(rng, 100)
