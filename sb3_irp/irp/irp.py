@@ -93,7 +93,9 @@ class IRP(DDPG):
     :param replan_period: IRP only: seconds between the target actor's re-plans inside the predicted
         rollout; each plan (``a_t``'s first) is followed for this long. ``None`` (default) is the env's
         ``dt``, the paper's IRP; ``horizon`` gives RP's target. A multiple of ``dt`` in ``[dt, horizon]``.
-        See ``docs/algorithm.md`` ("Re-planning period").
+        See ``docs/algorithm.md`` ("Re-planning period"). Re-planning every ``dt``, the target is nearly
+        affine in ``a_t`` (it moves the car for one ``dt``) and the actor saturates; with 0.3-1 s IRP
+        learned in our runs where the paper's choice did not ("Learning check", 11 and 13).
     :param clip_bootstrap: clip the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` to the returns the reward
         can pay: from above at ``r_max / (1 - gamma)`` (:func:`max_return`) and, with the reward's
         ``penalty_floor``, from below at :func:`min_return` (-250 by default). A value outside is the
