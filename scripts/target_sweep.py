@@ -152,7 +152,7 @@ def main() -> None:
         if other.observation_space.shape != model.observation_space.shape:
             parser.error(
                 f"--rollout-model observes {other.observation_space.shape}, MODEL {model.observation_space.shape}: "
-                "the two must come from the same env and uncertainty setting"
+                "the two must come from the same env"
             )
     obs, world = visited_worlds(model, args.env, config, args.states, args.noise, args.seed)
     result = target_sweep(model, obs, world, args.grid, rollout_model=other)
