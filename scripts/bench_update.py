@@ -4,6 +4,7 @@
     python scripts/bench_update.py --net-arch 256 256 --steps 100 --rounds 5
     python scripts/bench_update.py --profile             # where the time of one IRP target goes
     python scripts/bench_update.py --replan 5            # also irp/irp_up re-planning every 5 steps
+    python scripts/bench_update.py --row-major           # also irp/irp_up with row-major world arrays
 
 The buffer holds random but plausible worlds (``sb3_irp.irp.fake.random_worlds``, K=5, H=30): the
 cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
@@ -25,6 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_irp import IRP
 from sb3_irp.irp.fake import FakeWorldEnv, random_worlds
 from sb3_irp.irp.irp import world_features
+from sb3_irp.world import _xp
 from sb3_irp.world.layout import WorldSpec
 
 
@@ -52,9 +54,12 @@ def build(args):
     for c in args.replan or []:
         variants[f"irp_c{c}"] = ("irp", False)
         variants[f"irp_up_c{c}"] = ("irp", True)
+    if args.row_major:
+        variants["irp_rm"] = ("irp", False)
+        variants["irp_up_rm"] = ("irp", True)
     models = {}
     for name, cfg in variants.items():
-        extra = name.endswith("_bf16") or "_c" in name
+        extra = name.endswith(("_bf16", "_rm")) or "_c" in name
         if args.only and name not in args.only and name != "ddpg" and not extra:
             continue
         up = bool(cfg and cfg[1])
@@ -87,10 +92,16 @@ def build(args):
     return models
 
 
-def time_train(model, steps: int, batch: int) -> float:
-    t0 = time.perf_counter()
-    model.train(gradient_steps=steps, batch_size=batch)
-    return (time.perf_counter() - t0) / steps * 1e3
+def time_train(model, steps: int, batch: int, row_major: bool = False) -> float:
+    """ms per gradient step; ``row_major``: the world arrays in the old row-major layout (read when the
+    targets are traced, i.e. at a model's first update)."""
+    _xp.FIELDS_OUTERMOST = not row_major
+    try:
+        t0 = time.perf_counter()
+        model.train(gradient_steps=steps, batch_size=batch)
+        return (time.perf_counter() - t0) / steps * 1e3
+    finally:
+        _xp.FIELDS_OUTERMOST = True
 
 
 def profile(model, batch: int, reps: int = 20) -> None:
@@ -150,6 +161,11 @@ def main() -> None:
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the world-model parts of the targets")
     parser.add_argument("--bf16", action="store_true", help="also time irp_up with rollout_dtype='bfloat16'")
     parser.add_argument(
+        "--row-major",
+        action="store_true",
+        help="also time irp/irp_up with row-major world arrays (the layout before stack_fields; irp_rm, irp_up_rm)",
+    )
+    parser.add_argument(
         "--replan", type=int, nargs="*", default=None, help="also time irp/irp_up with these re-planning periods (steps)"
     )
     args = parser.parse_args()
@@ -162,12 +178,12 @@ def main() -> None:
         f"{args.n_critics} critic(s), batch {args.batch}, horizon {args.horizon} steps"
     )
     print(f"bytes per transition (per env): {bpt}")
-    for model in models.values():  # warm-up
-        time_train(model, 3, args.batch)
+    for name, model in models.items():  # warm-up
+        time_train(model, 3, args.batch, name.endswith("_rm"))
     results = {name: [] for name in models}
     for _ in range(args.rounds):
         for name, model in models.items():
-            results[name].append(time_train(model, args.steps, args.batch))
+            results[name].append(time_train(model, args.steps, args.batch, name.endswith("_rm")))
     base = statistics.median(results["ddpg"])
     print(f"{'algorithm':10s} {'ms/step':>9s} {'x DDPG':>8s}   (rounds: ms/step)")
     for name, times in results.items():

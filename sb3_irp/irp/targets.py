@@ -44,7 +44,7 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 
-from sb3_irp.world import advance, features, goal_from_action, inflate_ego, inflate_others, plan, reward
+from sb3_irp.world import _xp, advance, features, goal_from_action, inflate_ego, inflate_others, plan, reward
 from sb3_irp.world.layout import (
     WorldSpec,
 )
@@ -57,6 +57,18 @@ ROLLOUT_DTYPES = ("float32", "bfloat16")
 #: GEMMs, but its Python wrapper made ~70 ``reinterpret_tensor`` views per call; in C++ an ``irp_up``
 #: update took 40.6 ms instead of 42.3 (DDPG 13.1 ms, idle CPU, ``docs/algorithm.md``).
 COMPILE_OPTIONS: dict = {"cpp_wrapper": True}
+
+
+def batch_innermost(x: th.Tensor) -> th.Tensor:
+    """``x`` with the same shape and values, laid out with dim 0 (the batch) innermost: stride 1.
+
+    The world arrays a re-planning step reads (others, mask, road) get this layout once per batch in
+    the prologue, so that the step reads every field with unit stride (see
+    :func:`sb3_irp.world._xp.stack_fields`, which gives the step's own outputs the same layout).
+    """
+    if x.dim() < 2 or not _xp.FIELDS_OUTERMOST:
+        return x
+    return x.movedim(0, -1).contiguous().movedim(-1, 0)
 
 
 class TargetOutput(NamedTuple):
@@ -257,7 +269,9 @@ class TargetBuilder:
         ego1 = advance(ego0, plan0, dt)
         seen0 = self._inflate_ego(ego0, self.ego_cov[0]) if self.uncertainty else ego0
         seen1 = self._inflate_ego(ego1, self.ego_cov[1]) if self.uncertainty else ego1
-        return others, plan0, ego1, seen0, seen1, features(seen1, others[:, 1], mask, road, spec)
+        obs1 = features(seen1, others[:, 1], mask, road, spec)
+        bi = batch_innermost
+        return others, bi(others), bi(mask), bi(road), plan0, ego1, seen0, seen1, obs1
 
     def _irp_step(self, actor, ego, obs, others_next, mask, road, cov_next):
         """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: the new plan, ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
@@ -368,16 +382,16 @@ class TargetBuilder:
         if self.prediction == "rp":
             others, egos, obs_h = fn["prologue"](ego0, action0, others, mask, road)
         else:
-            others, p, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
+            others, others_in, mask_in, road_in, p, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
             seen_list = [seen0, seen]
             c, ego_j = self.replan_steps, ego0  # the plan in force, p, was made at ego_j (step j)
             for k in range(1, h):
                 cov = self._ego_cov_steps[k + 1]
                 if k % c == 0:  # re-plan with pi'(o_k)
-                    p, ego_next, seen, obs = fn["step"](actor_target, ego, obs, others[:, k + 1], mask, road, cov)
+                    p, ego_next, seen, obs = fn["step"](actor_target, ego, obs, others_in[:, k + 1], mask_in, road_in, cov)
                     ego_j = ego
                 else:  # keep following the plan made at step j = c * (k // c)
-                    ego_next, seen, obs = fn["hold"](ego_j, p, self._taus[k % c], others[:, k + 1], mask, road, cov)
+                    ego_next, seen, obs = fn["hold"](ego_j, p, self._taus[k % c], others_in[:, k + 1], mask_in, road_in, cov)
                 ego = ego_next
                 seen_list.append(seen)
             egos, obs_h = th.stack(seen_list, dim=1), obs  # [B, H'+1, 9]

@@ -23,9 +23,29 @@ def namespace(*arrays: Array):
     return array_namespace(*arrays)
 
 
+#: torch arrays built by :func:`stack_fields` keep each field contiguous (see there); False: row-major
+FIELDS_OUTERMOST = True
+
+
+def stack_fields(arrays: list[Array], xp=None) -> Array:
+    """``xp.stack(broadcast(arrays), axis=-1)``: the fields of a world array, last axis.
+
+    Values and shape are those of ``xp.stack(..., axis=-1)``. For torch tensors the memory layout
+    differs: the result is a ``[..., F]`` view of a contiguous ``[F, ...]`` tensor, so every field
+    ``x[..., i]`` is a contiguous block with the batch innermost. A compiled rollout step then reads
+    and writes each field with unit stride and inductor vectorises its loops over the batch (row-major
+    ``[B, F]`` fields are strided, and its loops stayed scalar: ``docs/algorithm.md``, cost of an update).
+    numpy arrays (the env's batch of one) are stacked as usual.
+    """
+    xp = xp or namespace(*arrays)
+    if len({getattr(a, "shape", None) for a in arrays}) > 1:
+        arrays = xp.broadcast_arrays(*arrays)
+    if FIELDS_OUTERMOST and hasattr(arrays[0], "movedim"):
+        return xp.stack(arrays, axis=0).movedim(0, -1)
+    return xp.stack(arrays, axis=-1)
+
+
 def replace_fields(x: Array, values: dict[int, Array], xp=None) -> Array:
     """Copy of ``x`` with last-axis fields ``values`` replaced (no in-place writes: autograd-safe)."""
-    xp = xp or namespace(x)
     cols = [values[i] if i in values else x[..., i] for i in range(x.shape[-1])]
-    shape = xp.broadcast_arrays(*cols)
-    return xp.stack(shape, axis=-1)
+    return stack_fields(cols, xp or namespace(x))

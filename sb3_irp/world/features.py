@@ -15,7 +15,7 @@ the arrays hold: Minkowski-inflated sizes when the caller inflated them (IRP+UP)
 
 from __future__ import annotations
 
-from sb3_irp.world._xp import Array, namespace
+from sb3_irp.world._xp import Array, namespace, stack_fields
 from sb3_irp.world.layout import (
     EGO_D,
     EGO_D_DDOT,
@@ -45,40 +45,30 @@ def features(ego: Array, others: Array, mask: Array, road: Array, spec: WorldSpe
     mask ``[..., K]`` and road ``[..., 6]``."""
     xp = namespace(ego, others, mask, road)
     sc = spec.scales
-    ego_f = xp.stack(
-        xp.broadcast_arrays(
-            ego[..., EGO_D] / sc.position_d,
-            ego[..., EGO_D_DOT] / sc.lateral_velocity,
-            ego[..., EGO_D_DDOT] / sc.acceleration,
-            ego[..., EGO_S_DOT] / sc.velocity,
-            ego[..., EGO_S_DDOT] / sc.acceleration,
-            ego[..., EGO_HEADING] / sc.heading,
-            road[..., ROAD_SPEED_LIMIT] / sc.speed_limit,
-            ego[..., EGO_LENGTH] / sc.length,
-            ego[..., EGO_WIDTH] / sc.width,
-            (road[..., ROAD_D_MAX] - ego[..., EGO_D]) / sc.position_d,
-            (ego[..., EGO_D] - road[..., ROAD_D_MIN]) / sc.position_d,
-        ),
-        axis=-1,
-    )
-    e = ego[..., None, :]
+    cols = [
+        ego[..., EGO_D] / sc.position_d,
+        ego[..., EGO_D_DOT] / sc.lateral_velocity,
+        ego[..., EGO_D_DDOT] / sc.acceleration,
+        ego[..., EGO_S_DOT] / sc.velocity,
+        ego[..., EGO_S_DDOT] / sc.acceleration,
+        ego[..., EGO_HEADING] / sc.heading,
+        road[..., ROAD_SPEED_LIMIT] / sc.speed_limit,
+        ego[..., EGO_LENGTH] / sc.length,
+        ego[..., EGO_WIDTH] / sc.width,
+        (road[..., ROAD_D_MAX] - ego[..., EGO_D]) / sc.position_d,
+        (ego[..., EGO_D] - road[..., ROAD_D_MIN]) / sc.position_d,
+    ]
     m = xp.astype(mask, others.dtype)
-    oth_f = (
-        xp.stack(
-            [
-                (others[..., OTH_S] - e[..., EGO_S]) / sc.position_s,
-                (others[..., OTH_D] - e[..., EGO_D]) / sc.position_d,
-                others[..., OTH_HEADING] / sc.heading,
-                others[..., OTH_LENGTH] / sc.length,
-                others[..., OTH_WIDTH] / sc.width,
-                (others[..., OTH_V_S] - e[..., EGO_S_DOT]) / sc.velocity,
-                others[..., OTH_V_D] / sc.lateral_velocity,
-                xp.ones_like(m),
-            ],
-            axis=-1,
-        )
-        * m[..., None]
-    )
-    oth_f = xp.reshape(oth_f, (*oth_f.shape[:-2], oth_f.shape[-2] * oth_f.shape[-1]))
-    ego_f = xp.broadcast_to(ego_f, (*oth_f.shape[:-1], ego_f.shape[-1]))
-    return xp.clip(xp.concat([ego_f, oth_f], axis=-1), -sc.clip, sc.clip)
+    e = ego[..., None, :]
+    per_slot = [  # each [..., K]
+        (others[..., OTH_S] - e[..., EGO_S]) / sc.position_s * m,
+        (others[..., OTH_D] - e[..., EGO_D]) / sc.position_d * m,
+        others[..., OTH_HEADING] / sc.heading * m,
+        others[..., OTH_LENGTH] / sc.length * m,
+        others[..., OTH_WIDTH] / sc.width * m,
+        (others[..., OTH_V_S] - e[..., EGO_S_DOT]) / sc.velocity * m,
+        others[..., OTH_V_D] / sc.lateral_velocity * m,
+        m,
+    ]
+    cols += [f[..., k] for k in range(others.shape[-2]) for f in per_slot]  # slot-major: index 11 + 8 k + j
+    return xp.clip(stack_fields(cols, xp), -sc.clip, sc.clip)

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from sb3_irp.world._xp import Array, namespace, replace_fields
+from sb3_irp.world._xp import Array, namespace, replace_fields, stack_fields
 from sb3_irp.world.layout import (
     EGO_D,
     EGO_D_DDOT,
@@ -57,7 +57,7 @@ def quintic_coefficients(x0: Array, v0: Array, a0: Array, xT: Array, vT: Array, 
     c3 = (10.0 * h - 4.0 * hv * T + 0.5 * ha * T2) / T3
     c4 = (-15.0 * h + 7.0 * hv * T - ha * T2) / (T3 * T)
     c5 = (6.0 * h - 3.0 * hv * T + 0.5 * ha * T2) / (T3 * T2)
-    return xp.stack(xp.broadcast_arrays(x0, v0, 0.5 * a0, c3, c4, c5), axis=-1)
+    return stack_fields([x0, v0, 0.5 * a0, c3, c4, c5], xp)
 
 
 def plan(ego: Array, goal: Array) -> Plan:
@@ -101,7 +101,7 @@ def evaluate(p: Plan, tau: Array) -> Array:
         acc = xp.where(past, zero, acc)
         jerk = xp.where(past, zero, jerk)
         out.extend([pos, vel, acc, jerk])
-    return xp.stack(xp.broadcast_arrays(*out), axis=-1)
+    return stack_fields(out, xp)
 
 
 def advance(ego: Array, p: Plan, tau: Array) -> Array:
@@ -140,7 +140,7 @@ def goal_from_action(action: Array, ego: Array, spec: WorldSpec) -> Array:
     v = 0.5 * (a[..., 3] + 1.0) * r.v_max
     dist = T * 0.5 * (ego[..., EGO_S_DOT] + v)
     s = ego[..., EGO_S] + dist + a[..., 2] * (r.ds_ratio * xp.abs(dist) + r.ds_margin)
-    return xp.stack(xp.broadcast_arrays(T, d, s, v), axis=-1)
+    return stack_fields([T, d, s, v], xp)
 
 
 def action_from_goal(goal: Array, ego: Array, spec: WorldSpec) -> Array:
@@ -153,4 +153,4 @@ def action_from_goal(goal: Array, ego: Array, spec: WorldSpec) -> Array:
     a3 = 2.0 * v / r.v_max - 1.0
     dist = T * 0.5 * (ego[..., EGO_S_DOT] + v)
     a2 = (s - ego[..., EGO_S] - dist) / (r.ds_ratio * xp.abs(dist) + r.ds_margin)
-    return xp.stack(xp.broadcast_arrays(a0, a1, a2, a3), axis=-1)
+    return stack_fields([a0, a1, a2, a3], xp)

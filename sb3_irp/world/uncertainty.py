@@ -12,7 +12,7 @@ along ``n``; this is the tightest enclosing box with the vehicle's axes.
 
 from __future__ import annotations
 
-from sb3_irp.world._xp import Array, namespace
+from sb3_irp.world._xp import Array, namespace, replace_fields
 from sb3_irp.world.layout import (
     EGO_HEADING,
     EGO_LENGTH,
@@ -45,10 +45,8 @@ def inflate_size(length: Array, width: Array, heading: Array, cov: Array, k_sigm
 
 def _inflated(x: Array, cov: Array, k_sigma: float, heading: int, length: int, width: int) -> Array:
     """``x`` with fields ``length`` and ``width`` (adjacent) grown by :func:`inflate_size`."""
-    xp = namespace(x)
     new_l, new_w = inflate_size(x[..., length], x[..., width], x[..., heading], cov, k_sigma)
-    sizes = xp.broadcast_to(xp.stack([new_l, new_w], axis=-1), (*x.shape[:-1], 2))
-    return xp.concat([x[..., :length], sizes, x[..., width + 1 :]], axis=-1)
+    return replace_fields(x, {length: new_l, width: new_w})
 
 
 def inflate_ego(ego: Array, cov: Array, k_sigma: float) -> Array:
