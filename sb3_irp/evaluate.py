@@ -112,6 +112,48 @@ def load_model(cls: type, path: str, vec_env: Any, device: str) -> Any:
         raise
 
 
+def policy_and_env(
+    model_path: str | None, untrained: bool, env_id: str | None, config: dict, seed: int, goal_action: bool = False
+) -> tuple[Any, Any, str, dict]:
+    """``(model, env, env_id, config)`` for scripts that drive a policy through episodes.
+
+    ``model_path``: a saved model (a zoo model, or an ``IRP`` saved by ``scripts/check_learning.py
+    --save``); its scenario and training env config are the defaults, ``env_id`` and ``config``
+    (merged over the training config) override them. ``untrained``: a freshly initialised ``IRP``
+    policy (seed ``seed``) on ``env_id`` (default ``irp-obstacles-v0``). Exactly one of the two.
+    ``goal_action``: refuse (``SystemExit``) an env config with another action than ``"goal"``.
+    """
+    import gymnasium as gym
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import envs  # noqa: F401  (registers the gymnasium ids)
+    from sb3_irp import IRP
+
+    if bool(model_path) == bool(untrained):
+        raise SystemExit("pass a MODEL.zip or --untrained (not both)")
+    env_kwargs: dict[str, Any] = {}
+    algo = None
+    if model_path:
+        from sb3_irp.zoo.meta import model_identity
+
+        algo, saved_env = model_identity(model_path)
+        env_id = env_id or saved_env
+        env_kwargs = training_env_kwargs(model_path)
+    env_id = env_id or "irp-obstacles-v0"
+    config = {**env_kwargs.get("config", {}), **config}
+    if goal_action and config.get("action", "goal") != "goal":
+        raise SystemExit("this needs a goal-action policy (env config action='goal')")
+    env = gym.make(env_id, config=config)
+    venv = DummyVecEnv([lambda: env])  # the models' env: the same one the episodes run in
+    if untrained:
+        model = IRP("MlpPolicy", venv, buffer_size=1, seed=seed, compile_targets=False)
+    else:
+        register(require_envs=False)
+        cls = check_algo(algo) if algo else IRP
+        model = load_model(cls, model_path, venv, "cpu")
+    return model, env, env_id, config
+
+
 def run_episode(
     model: Any,
     env: Any,
@@ -120,12 +162,15 @@ def run_episode(
     frames: list | None = None,
     stride: int = 1,
     trace: bool = False,
+    probe: Any = None,
 ) -> dict[str, Any]:
     """One episode of ``model.predict`` on ``env`` reset with ``seed``: return, length, end flags, outcome.
 
     ``frames`` (a list) collects ``env.render()`` every ``stride`` steps and at the end. ``trace=True``
     also returns ``worlds`` (``info["world"]`` at every decision ``s_t``), ``last_world``, ``actions``
     ``[T, A]`` and ``rewards`` ``[T]``, for scripts that replay an episode through the world model.
+    ``probe(env)``, if given, is called at every decision and after the last step; its results are
+    returned as ``probes`` (``T + 1`` entries), e.g. the true state the env hides behind its noise.
     """
     from sb3_irp.callbacks import episode_metrics
 
@@ -133,6 +178,7 @@ def run_episode(
     if frames is not None:
         frames.append(env.render())
     worlds: list[Any] = []
+    probes: list[Any] = []
     actions: list[np.ndarray] = []
     rewards: list[float] = []
     total, length, done = 0.0, 0, False
@@ -140,6 +186,8 @@ def run_episode(
     while not done:
         if trace:
             worlds.append(info["world"])
+        if probe is not None:
+            probes.append(probe(env))
         action, _ = model.predict(obs, deterministic=deterministic)
         obs, reward, terminated, truncated, info = env.step(action)
         if trace:
@@ -165,6 +213,8 @@ def run_episode(
     }
     if trace:
         out.update(worlds=worlds, last_world=info["world"], actions=np.stack(actions), rewards=np.asarray(rewards))
+    if probe is not None:
+        out["probes"] = [*probes, probe(env)]
     return out
 
 

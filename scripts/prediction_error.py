@@ -26,15 +26,11 @@ import argparse
 import json
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.vec_env import DummyVecEnv
 from tqdm import tqdm
 
-import envs  # noqa: F401  (registers the gymnasium ids)
-from sb3_irp import IRP
-from sb3_irp.evaluate import load_model, run_episode, training_env_kwargs
+from sb3_irp.evaluate import policy_and_env, run_episode
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBufferSamples
 from sb3_irp.irp.targets import TargetBuilder, horizon_steps_from_seconds
 from sb3_irp.world.layout import EGO_D, EGO_S, WorldSpec
@@ -143,32 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
-    if bool(args.model) == bool(args.untrained):
-        raise SystemExit("pass a MODEL.zip or --untrained (not both)")
-    env_kwargs: dict[str, Any] = {}
-    env_id, algo = args.env, None
-    if args.model:
-        from sb3_irp.zoo.meta import model_identity
-
-        algo, saved_env = model_identity(args.model)
-        env_id = env_id or saved_env
-        env_kwargs = training_env_kwargs(args.model)
-    env_id = env_id or "irp-obstacles-v0"
-    config = {**env_kwargs.get("config", {}), **args.config}
-    if config.get("action", "goal") != "goal":
-        raise SystemExit("RP/IRP predictions need a goal-action policy (env config action='goal')")
-    env = gym.make(env_id, config=config)
-    venv = DummyVecEnv([lambda: env])  # the models' env: the same one the episodes run in (as sb3_irp.evaluate)
+    # RP/IRP predictions need a goal-action policy
+    model, env, env_id, config = policy_and_env(args.model, args.untrained, args.env, args.config, args.seed, goal_action=True)
     spec = env.unwrapped.world_spec
-    if args.untrained:
-        model = IRP("MlpPolicy", venv, buffer_size=1, seed=args.seed, compile_targets=False)
-    else:
-        from sb3_irp.zoo import register
-        from sb3_irp.zoo.cli import check_algo
-
-        register(require_envs=False)
-        cls = check_algo(algo) if algo else IRP  # a zoo model, or an IRP saved by check_learning.py --save
-        model = load_model(cls, args.model, venv, "cpu")
     seeds = tqdm(range(args.seed, args.seed + args.episodes), desc="episodes", unit="ep")
     episodes = [run_episode(model, env, seed, trace=True) for seed in seeds]
     out = {"env": env_id, "config": config, "episodes": args.episodes, "seed": args.seed}
