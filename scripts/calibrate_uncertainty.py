@@ -2,6 +2,7 @@
 
     python scripts/calibrate_uncertainty.py --untrained --env irp-traffic-v0 --episodes 20
     python scripts/calibrate_uncertainty.py MODEL.zip --episodes 20 --json calibration.json
+    python scripts/calibrate_uncertainty.py --plot A.json B.json -o calibration.png   # figure from saved runs
 
 UP inflates every box by ``k_sigma`` standard deviations of a constant-velocity Kalman prediction,
 ``Sigma_{k+1} = F Sigma_k F^T + Q`` (:meth:`WorldSpec.covariances`; ``Q`` from the env's
@@ -234,6 +235,38 @@ def print_table(summary: dict[str, Any]) -> None:
         print(f"cars centred in neighbouring lanes ({lanes['lane_width']:g} m) collide when inflated from: {text}")
 
 
+def plot(summaries: list[dict[str, Any]], path: str) -> None:
+    """Per run (a scenario): coverage of the inflated box at 1 and 2 sigma against the horizon, with the
+    Gaussian's 47 % and 91 %; and the lateral RMS error against the model's ``sigma_d``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_c, ax_e) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    for i, summary in enumerate(summaries):
+        rows = [r for r in summary["steps"] if r["n"]]
+        t = [r["seconds"] for r in rows]
+        color = f"C{i}"
+        label = summary.get("env", f"run {i}")
+        ax_c.plot(t, [r["covered_2sigma"] for r in rows], color=color, label=f"{label}, 2 sigma")
+        ax_c.plot(t, [r["covered_1sigma"] for r in rows], color=color, ls="--", label=f"{label}, 1 sigma")
+        ax_e.plot(t, [r["rms_d"] for r in rows], color=color, label=f"{label}, RMS e_d")
+    rows = [r for r in summaries[0]["steps"] if r["n"]]
+    t = [r["seconds"] for r in rows]
+    ax_e.plot(t, [r["model_sigma_d"] for r in rows], color="k", ls=":", label="model sigma_d (others)")
+    for level in (0.954**2, 0.683**2):
+        ax_c.axhline(level, color="grey", lw=0.8, ls=":")
+    ax_c.set(xlabel="horizon (s)", ylabel="share of errors inside the inflated box", ylim=(0, 1.02))
+    ax_c.set_title("coverage (dotted: a calibrated Gaussian, 91 % and 47 %)", fontsize=10)
+    ax_e.set(xlabel="horizon (s)", ylabel="m")
+    ax_e.set_title("lateral prediction error of the others", fontsize=10)
+    ax_c.legend(fontsize=7, ncol=2)
+    ax_e.legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("model", nargs="?", help="a saved model .zip (its scenario and training env config)")
@@ -244,11 +277,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1000, help="first episode seed")
     p.add_argument("--match-tolerance", type=float, default=2.0, help="m between a slot's step 0 and its true participant")
     p.add_argument("--json", default=None, help="also write the numbers here")
+    p.add_argument("--plot", nargs="+", default=None, metavar="JSON", help="only plot these saved --json runs")
+    p.add_argument("-o", "--output", default="calibration.png", help="figure path for --plot")
     return p
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = build_parser().parse_args(argv)
+    if args.plot:
+        summaries = []
+        for path in args.plot:
+            with open(path) as f:
+                summaries.append(json.load(f))
+        plot(summaries, args.output)
+        print(f"figure: {args.output}")
+        return {"figure": args.output}
     if args.episodes < 1:
         raise SystemExit("--episodes must be at least 1")
     if not args.match_tolerance > 0:

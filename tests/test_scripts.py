@@ -242,6 +242,8 @@ def test_calibrate_uncertainty_measures_the_others_prediction_errors(tmp_path):
     # (the world stores float32: errors of ~1e-5 m)
     assert all(r["rms_s"] < 1e-4 and r["rms_d"] < 1e-4 and r["covered_1sigma"] == 1.0 for r in rows)
     assert max(exact["fitted_others_acc_std"]) < 1e-3
+    module.main(["--plot", str(tmp_path / "c.json"), "-o", str(tmp_path / "c.png")])
+    assert (tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
 
     noisy = module.main(["--untrained", "--episodes", "3"])
     spec = WorldSpec()
