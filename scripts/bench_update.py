@@ -5,6 +5,7 @@
     python scripts/bench_update.py --profile             # where the time of one IRP target goes
     python scripts/bench_update.py --replan 5            # also irp/irp_up re-planning every 5 steps
     python scripts/bench_update.py --row-major           # also irp/irp_up with row-major world arrays
+    python scripts/bench_update.py --one-step-graphs     # also irp/irp_up with one re-planning step per graph call
 
 The buffer holds random but plausible worlds (``sb3_irp.irp.fake.random_worlds``, K=5, H=30): the
 cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
@@ -57,9 +58,12 @@ def build(args):
     if args.row_major:
         variants["irp_rm"] = ("irp", False)
         variants["irp_up_rm"] = ("irp", True)
+    if args.one_step_graphs:
+        variants["irp_1g"] = ("irp", False)
+        variants["irp_up_1g"] = ("irp", True)
     models = {}
     for name, cfg in variants.items():
-        extra = name.endswith(("_bf16", "_rm")) or "_c" in name
+        extra = name.endswith(("_bf16", "_rm", "_1g")) or "_c" in name
         if args.only and name not in args.only and name != "ddpg" and not extra:
             continue
         up = bool(cfg and cfg[1])
@@ -86,6 +90,8 @@ def build(args):
                 replan_period=int(name.split("_c")[1]) * spec.dt if "_c" in name else None,
                 **kwargs,
             )
+        if name.endswith("_1g"):
+            model._target_builder.steps_per_graph = 1
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
         model.set_logger(configure(None, []))
         models[name] = model
@@ -160,6 +166,11 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the world-model parts of the targets")
     parser.add_argument("--bf16", action="store_true", help="also time irp_up with rollout_dtype='bfloat16'")
+    parser.add_argument(
+        "--one-step-graphs",
+        action="store_true",
+        help="also time irp/irp_up with one re-planning step per compiled call (irp_1g, irp_up_1g; the default is two)",
+    )
     parser.add_argument(
         "--row-major",
         action="store_true",

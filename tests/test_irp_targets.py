@@ -390,6 +390,23 @@ def test_compiled_targets_equal_eager(prediction, rollout_dtype):
         _check_guard_skipping(builder, spec, actor, critic)
 
 
+def test_two_steps_per_graph_equal_one():
+    """IRP's loop runs pairs of re-planning steps per (compiled) call, the odd one alone: the same targets
+    as one step per call, for an odd and an even number of steps."""
+    spec = WorldSpec(inflate_observation=True)
+    actor, critic = make_nets(spec, double=True, scale=0.2)
+    samples = make_samples(spec, 16, seed=11)
+    for h in (6, 7):
+        outs = []
+        for per_graph in (1, 2):
+            builder = TargetBuilder(spec, GAMMA, "irp", True, h, dtype=th.float64)
+            builder.steps_per_graph = per_graph
+            with th.no_grad():
+                outs.append(builder(samples, actor, critic))
+        for a, b in zip(*outs, strict=True):
+            assert th.equal(a, b)
+
+
 def _assert_outputs_close(a_out, b_out) -> None:
     for a, b in zip(a_out, b_out, strict=True):
         if a.dtype == th.bool:

@@ -221,10 +221,16 @@ class TargetBuilder:
         self._eager = {
             "prologue": self._prologue,
             "step": self._irp_step,
+            "step2": self._irp_step2,
             "hold": self._hold_world,
             "epilogue": self._epilogue,
         }
         self._compiled = dict(self._eager)
+        #: re-planning steps per call of a compiled graph when ``pi'`` re-plans every step (1 or 2). Each call
+        #: of a compiled graph costs ~30-65 us of dynamo / AOT entry on this CPU; two steps per graph halve
+        #: the calls (the remainder of an odd count runs one step) for one more graph to compile
+        #: (``docs/algorithm.md``, "Cost of an update")
+        self.steps_per_graph = 2
         #: skip dynamo's guard evaluation on calls whose signature was seen before (see ``__call__``)
         self.skip_guards = True
         self._warm: set[tuple] = set()
@@ -282,6 +288,13 @@ class TargetBuilder:
         else:
             action = actor(obs)
         return self._irp_world(ego, action.to(ego.dtype), others_next, mask, road, cov_next)
+
+    def _irp_step2(self, actor, ego, obs, others_a, others_b, mask, road, cov_a, cov_b):
+        """Two consecutive re-planning steps (``k`` and ``k + 1``) in one graph: the plan made at ``k + 1``,
+        ``ego_{k+1}``, ``ego_{k+2}``, their seen versions and ``o_{k+2}``."""
+        _, ego_a, seen_a, obs_a = self._irp_step(actor, ego, obs, others_a, mask, road, cov_a)
+        p, ego_b, seen_b, obs_b = self._irp_step(actor, ego_a, obs_a, others_b, mask, road, cov_b)
+        return p, ego_a, ego_b, seen_a, seen_b, obs_b
 
     def _irp_world(self, ego, action, others_next, mask, road, cov_next):
         """The world-model part of a re-planning step (goal, plan, advance, inflate, ``f``)."""
@@ -385,7 +398,15 @@ class TargetBuilder:
             others, others_in, mask_in, road_in, p, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
             seen_list = [seen0, seen]
             c, ego_j = self.replan_steps, ego0  # the plan in force, p, was made at ego_j (step j)
-            for k in range(1, h):
+            first = 1  # the first step k the loop below takes (the pairs before it run two per call)
+            while self.steps_per_graph == 2 and c == 1 and first + 1 < h:  # the paper's IRP: pairs of steps
+                k = first
+                covs = self._ego_cov_steps[k + 1], self._ego_cov_steps[k + 2]
+                others_ab = others_in[:, k + 1], others_in[:, k + 2]
+                p, _, ego, seen_a, seen, obs = fn["step2"](actor_target, ego, obs, *others_ab, mask_in, road_in, *covs)
+                seen_list += [seen_a, seen]
+                first += 2
+            for k in range(first, h):
                 cov = self._ego_cov_steps[k + 1]
                 if k % c == 0:  # re-plan with pi'(o_k)
                     p, ego_next, seen, obs = fn["step"](actor_target, ego, obs, others_in[:, k + 1], mask_in, road_in, cov)
