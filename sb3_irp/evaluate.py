@@ -112,6 +112,17 @@ def load_model(cls: type, path: str, vec_env: Any, device: str) -> Any:
         raise
 
 
+def add_policy_arguments(parser: argparse.ArgumentParser, model_help: str) -> None:
+    """The arguments of :func:`policy_and_env` and its episodes: ``model``, ``--untrained``, ``--env``,
+    ``--config`` (JSON), ``--episodes``, ``--seed`` (the first episode seed)."""
+    parser.add_argument("model", nargs="?", help=model_help)
+    parser.add_argument("--untrained", action="store_true", help="a freshly initialised IRP policy instead of a model")
+    parser.add_argument("--env", default=None, help="gymnasium id (default: the model's, else irp-obstacles-v0)")
+    parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
+    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--seed", type=int, default=1000, help="first episode seed")
+
+
 def policy_and_env(
     model_path: str | None, untrained: bool, env_id: str | None, config: dict, seed: int, goal_action: bool = False
 ) -> tuple[Any, Any, str, dict]:

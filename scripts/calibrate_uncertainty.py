@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from sb3_irp.evaluate import policy_and_env, run_episode
+from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
 from sb3_irp.world.layout import (
     EGO_WIDTH,
     OTH_D,
@@ -269,12 +269,7 @@ def plot(summaries: list[dict[str, Any]], path: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("model", nargs="?", help="a saved model .zip (its scenario and training env config)")
-    p.add_argument("--untrained", action="store_true", help="a freshly initialised IRP policy instead of a model")
-    p.add_argument("--env", default=None, help="gymnasium id (default: the model's, else irp-obstacles-v0)")
-    p.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=1000, help="first episode seed")
+    add_policy_arguments(p, "a saved model .zip (its scenario and training env config)")
     p.add_argument("--match-tolerance", type=float, default=2.0, help="m between a slot's step 0 and its true participant")
     p.add_argument("--json", default=None, help="also write the numbers here")
     p.add_argument("--plot", nargs="+", default=None, metavar="JSON", help="only plot these saved --json runs")

@@ -30,7 +30,7 @@ import numpy as np
 import torch as th
 from tqdm import tqdm
 
-from sb3_irp.evaluate import policy_and_env, run_episode
+from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBufferSamples
 from sb3_irp.irp.targets import TargetBuilder, horizon_steps_from_seconds
 from sb3_irp.world.layout import EGO_D, EGO_S, WorldSpec
@@ -126,12 +126,7 @@ def compare(model: Any, spec: WorldSpec, episodes: list[dict[str, Any]], horizon
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("model", nargs="?", help="a saved IRP / DDPG (goal action) model .zip")
-    p.add_argument("--untrained", action="store_true", help="a freshly initialised IRP policy instead of a model")
-    p.add_argument("--env", default=None, help="gymnasium id (default: the model's, else irp-obstacles-v0)")
-    p.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--seed", type=int, default=1000, help="first episode seed")
+    add_policy_arguments(p, "a saved IRP / DDPG (goal action) model .zip")
     p.add_argument("--horizon", type=float, default=3.0, help="prediction horizon (s)")
     p.add_argument("--json", default=None, help="also write the numbers here")
     return p
