@@ -51,7 +51,7 @@ irp-obstacles-v0: &defaults
   # our runs that target is nearly affine in the action and IRP does not learn; with
   # `-params replan_period:0.5` it does (docs/algorithm.md, "Learning check", 11 and 13)
   # (on seed 0, IRP+UP also needed a 1-sigma inflation, --env-kwargs "config:dict(k_sigma=1.0)"; seed 1
-  # did not confirm it: results/README.md, "A second seed")
+  # confirmed it in lane change only: results/README.md, "A second seed")
   # clip the bootstrap value Q'(o_H') to [min_return, r_max / (1 - gamma)], the returns the reward pays (not in
   # the paper; IRP's default): two critics alone still let these model-based targets diverge
   # (docs/algorithm.md, "Learning check", 3). The baselines bootstrap at real next states with SB3's
