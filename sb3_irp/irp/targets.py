@@ -291,10 +291,10 @@ class TargetBuilder:
 
     def _irp_step2(self, actor, ego, obs, others_a, others_b, mask, road, cov_a, cov_b):
         """Two consecutive re-planning steps (``k`` and ``k + 1``) in one graph: the plan made at ``k + 1``,
-        ``ego_{k+1}``, ``ego_{k+2}``, their seen versions and ``o_{k+2}``."""
+        ``ego_{k+2}``, the seen versions of ``ego_{k+1}`` and ``ego_{k+2}``, and ``o_{k+2}``."""
         _, ego_a, seen_a, obs_a = self._irp_step(actor, ego, obs, others_a, mask, road, cov_a)
         p, ego_b, seen_b, obs_b = self._irp_step(actor, ego_a, obs_a, others_b, mask, road, cov_b)
-        return p, ego_a, ego_b, seen_a, seen_b, obs_b
+        return p, ego_b, seen_a, seen_b, obs_b
 
     def _irp_world(self, ego, action, others_next, mask, road, cov_next):
         """The world-model part of a re-planning step (goal, plan, advance, inflate, ``f``)."""
@@ -403,7 +403,7 @@ class TargetBuilder:
                 k = first
                 covs = self._ego_cov_steps[k + 1], self._ego_cov_steps[k + 2]
                 others_ab = others_in[:, k + 1], others_in[:, k + 2]
-                p, _, ego, seen_a, seen, obs = fn["step2"](actor_target, ego, obs, *others_ab, mask_in, road_in, *covs)
+                p, ego, seen_a, seen, obs = fn["step2"](actor_target, ego, obs, *others_ab, mask_in, road_in, *covs)
                 seen_list += [seen_a, seen]
                 first += 2
             for k in range(first, h):
