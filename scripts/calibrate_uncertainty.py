@@ -160,8 +160,7 @@ def lane_overlap(env: Any, episodes: list[dict[str, Any]], spec: WorldSpec) -> d
 
 
 def summarize(spec: WorldSpec, measured: dict[str, Any]) -> dict[str, Any]:
-    others_cov = spec.covariances()[1]
-    ego_cov = spec.covariances()[0]
+    ego_cov, others_cov = spec.covariances()
     steps = len(measured["errors"]) - 1
     rows = []
     mse = np.zeros((steps + 1, 2))
