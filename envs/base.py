@@ -535,7 +535,8 @@ class IRPEnv(AbstractEnv):
         sa, sd = self._act_noise_std
         states = None
         if goal_mode:
-            start = self._planning_start()
+            # tracked mode: the start ``_perceive`` put into the world (the same inputs, computed once)
+            start = self._start if self._start is not None else self._planning_start()
             goal = goal_from_action(a, start, self.world_spec)
             p = plan(start, goal)
             self._plan, self._goal = p, goal
@@ -677,9 +678,10 @@ class IRPEnv(AbstractEnv):
         ego = self._true_ego.copy()
         ego[[EGO_S, EGO_D, EGO_HEADING, EGO_S_DOT, EGO_D_DOT]] += noise.standard_normal(5) * self._ego_noise_std
         self._perceived_ego = ego
+        self._start = None
         if self._tracked_goal_mode:
             # the world's ego is the state the next plan starts from (perceived position, the plan's derivatives)
-            ego = self._planning_start()
+            ego = self._start = self._planning_start()
         n = true_others.shape[0]
         others = np.zeros((k_slots, h + 1, OTHER_DIM), dtype=np.float32)
         mask = np.zeros(k_slots, dtype=np.float32)
