@@ -213,7 +213,11 @@ def markdown(rows: list[dict[str, Any]], family: str, min_episodes: int | None, 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("logdirs", nargs="+", help="folders searched recursively for TensorBoard runs (e.g. logs)")
+    p.add_argument(
+        "logdirs",
+        nargs="+",
+        help="folders searched recursively for TensorBoard runs (e.g. logs); LABEL=PATH labels its runs",
+    )
     p.add_argument("--family", choices=FAMILIES, default="rollout", help="rollout (training episodes) or eval")
     p.add_argument("--min-episodes", type=int, default=None, help="min episodes in the rolling window (default: full)")
     p.add_argument("--algos", nargs="+", default=None, help="only these algorithms")

@@ -134,7 +134,11 @@ def plot(runs, columns: list[tuple[str, str, bool]], title: str, smooth: float, 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("logdirs", nargs="+", help="folders searched recursively for TensorBoard runs (e.g. logs)")
+    p.add_argument(
+        "logdirs",
+        nargs="+",
+        help="folders searched recursively for TensorBoard runs (e.g. logs); LABEL=PATH labels its runs",
+    )
     p.add_argument("-o", "--output", default="results/curves.png", help="PNG path (default: results/curves.png)")
     p.add_argument("--family", choices=FAMILIES, default="rollout", help="rollout (training episodes) or eval")
     p.add_argument("--smooth", type=float, default=0.0, help="EMA weight in [0, 1) per seed (default: 0, none)")

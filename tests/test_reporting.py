@@ -159,3 +159,29 @@ def test_reporting_errors_on_empty_folder(tmp_path, capsys):
     proc = subprocess.run([sys.executable, str(SCRIPTS / "best_scores.py"), str(tmp_path)], capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.strip() == f"best_scores.py: error: no TensorBoard runs under {tmp_path}"
+
+
+def test_labelled_log_folders_are_their_own_rows(logs, tmp_path):
+    """``LABEL=PATH`` sets apart the runs under PATH (e.g. one algorithm with other hyperparameters)."""
+    from sb3_irp.zoo.tblogs import parse_root
+
+    ddpg_runs = sorted((logs / "tensorboard" / "irp-obstacles-v0").glob("ddpg_[0-9]*"))
+    assert len(ddpg_runs) == 2
+    out_json = tmp_path / "best.json"
+    # the labelled root comes first, so its run is not counted again under the plain root
+    script("best_scores.py", f"variant={ddpg_runs[1]}", str(logs), "--min-episodes", "0", "--json", str(out_json))
+    rows = {(r["env"], r["algo"]): r for r in json.loads(out_json.read_text())["rows"] if r["n"]}
+    variant, plain = rows[("irp-obstacles-v0", "variant")], rows[("irp-obstacles-v0", "ddpg")]
+    assert [Path(p).resolve() for p in variant["runs"]] == [ddpg_runs[1].resolve()]
+    assert [Path(p).resolve() for p in plain["runs"]] == [ddpg_runs[0].resolve()]
+    assert variant["per_seed"]["success_rate"] == pytest.approx([direct_best(ddpg_runs[1], "rollout")["success_rate"]])
+    out = tmp_path / "curves.png"
+    stdout = script("plot_curves.py", f"variant={ddpg_runs[1]}", str(logs), "-o", str(out), "--envs", "irp-obstacles-v0")
+    assert out.stat().st_size > 0 and str(out) in stdout
+    # an existing folder whose name has a "=" stays a plain path; an empty label or path is an error
+    odd = tmp_path / "a=b"
+    odd.mkdir()
+    assert parse_root(str(odd)) == (None, odd)
+    for bad in ("=logs", "label="):
+        with pytest.raises(ValueError, match="LABEL=PATH"):
+            parse_root(bad)

@@ -3,7 +3,9 @@
 A *run* is a folder with ``events.out.tfevents.*`` files, anywhere under the given roots (``python -m
 sb3_irp.train`` writes ``<log-folder>/tensorboard/<env>/<algo>_<n>/``). Its algorithm, env and seed come from
 the ``sb3_irp_run.json`` that :class:`sb3_irp.callbacks.EpisodeMetricsCallback` writes beside the events,
-else from the folder names (``.../<env>/<algo>_<n>``). Scalars are read with tensorboard's
+else from the folder names (``.../<env>/<algo>_<n>``). A root given as ``LABEL=PATH`` names the runs under
+``PATH`` ``LABEL`` instead of their algorithm, so that variants of one algorithm (``irp`` with and without
+``-params replan_period:0.5``) are drawn and tabulated apart. Scalars are read with tensorboard's
 ``EventAccumulator``, every point kept (no down-sampling).
 """
 
@@ -64,6 +66,18 @@ def find_run_dirs(roots: list[str | Path]) -> list[Path]:
     return sorted(dirs)
 
 
+def parse_root(root: str | Path) -> tuple[str | None, Path]:
+    """``(label, path)`` of a root: ``LABEL=PATH`` gives ``LABEL``; a plain path (or one that exists with a
+    ``=`` in its name) gives ``None``."""
+    text = str(root)
+    if isinstance(root, Path) or "=" not in text or Path(text).exists():
+        return None, Path(text)
+    label, path = text.split("=", 1)
+    if not label or not path:
+        raise ValueError(f"a labelled log folder is LABEL=PATH, got {text!r}")
+    return label, Path(path)
+
+
 def identify(run_dir: Path) -> dict[str, Any]:
     """``algo``, ``env``, ``seed``, ``window``, ``run_dir`` of a TensorBoard run folder."""
     info_file = run_dir / "sb3_irp_run.json"
@@ -103,25 +117,43 @@ def load_runs(
     algos: list[str] | None = None,
     envs: list[str] | None = None,
 ) -> list[Run]:
-    runs = []
-    for run_dir in find_run_dirs(roots):
-        info = identify(run_dir)
-        if algos is not None and info["algo"] not in algos:
-            continue
-        if envs is not None and info["env"] not in envs:
-            continue
-        runs.append(
-            Run(
-                path=run_dir,
-                algo=str(info["algo"]),
-                env=str(info["env"]),
-                seed=info.get("seed"),
-                window=info.get("window"),
-                run_dir=info.get("run_dir"),
-                scalars=read_scalars(run_dir, tags),
-            )
-        )
+    """The runs under ``roots`` (folders, event files, or ``LABEL=PATH``), with their scalars.
+
+    ``algos`` and ``envs`` filter by algorithm (or label) and env id. A run found under two roots is kept
+    once, with the first root's label.
+    """
+    runs, seen = [], set()
+    for root in roots:
+        label, path = parse_root(root)
+        for run_dir in find_run_dirs([path]):
+            if run_dir.resolve() in seen:
+                continue
+            seen.add(run_dir.resolve())
+            run = _load_run(run_dir, label, tags, algos, envs)
+            if run is not None:
+                runs.append(run)
     return runs
+
+
+def _load_run(
+    run_dir: Path, label: str | None, tags: list[str] | None, algos: list[str] | None, envs: list[str] | None
+) -> Run | None:
+    info = identify(run_dir)
+    if label is not None:
+        info["algo"] = label
+    if algos is not None and info["algo"] not in algos:
+        return None
+    if envs is not None and info["env"] not in envs:
+        return None
+    return Run(
+        path=run_dir,
+        algo=str(info["algo"]),
+        env=str(info["env"]),
+        seed=info.get("seed"),
+        window=info.get("window"),
+        run_dir=info.get("run_dir"),
+        scalars=read_scalars(run_dir, tags),
+    )
 
 
 def ordered(values: set[str] | list[str], reference: tuple[str, ...]) -> list[str]:
