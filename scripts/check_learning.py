@@ -88,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--save", default=None, help="save the trained model here")
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the targets")
     parser.add_argument("--verbose", type=int, default=0, help="1: SB3's training logs every 20 episodes")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar while training")
     return parser
 
 
@@ -144,7 +145,7 @@ def main() -> int:
     before = evaluate(model, args.env, config, args.episodes, eval_seed)
     print(f"untrained: {before}", flush=True)
     t0 = time.time()
-    model.learn(args.steps, log_interval=20)
+    model.learn(args.steps, log_interval=20, progress_bar=not args.no_progress)
     print(f"trained {args.steps} steps in {time.time() - t0:.0f} s", flush=True)
     if args.save:
         model.save(args.save)

@@ -203,7 +203,7 @@ def _check_learning(*args: str) -> None:
     from pathlib import Path
 
     script = Path(__file__).resolve().parents[1] / "scripts" / "check_learning.py"
-    subprocess.run([sys.executable, str(script), *args], check=True)
+    subprocess.run([sys.executable, str(script), "--no-progress", *args], check=True)
 
 
 SLOW = pytest.mark.skipif(not os.environ.get("SB3_IRP_SLOW"), reason="learning check: set SB3_IRP_SLOW=1 (minutes)")
