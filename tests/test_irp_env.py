@@ -214,7 +214,7 @@ SLOW = pytest.mark.skipif(not os.environ.get("SB3_IRP_SLOW"), reason="learning c
 def test_rp_beats_untrained_policy_on_scenario_1():
     # measured at commit 7b9de96 with the script's (now default) OU noise: success 0.50 vs 0 after 30k steps at
     # seed 0, at the default weights (0.20 / 0.80 / 0.45 at seeds 1-3; ~4 min on 2 cores; 0.50 again at b841231,
-    # with the reward's penalty floor). With i.i.d. noise RP
+    # with the reward's penalty floor; 0.75 at e6a542c). With i.i.d. noise RP
     # collided in every evaluation episode at 30k and 100k steps on seeds 0-1 (docs/algorithm.md, "Learning
     # check", 7-8)
     _check_learning("--prediction", "rp", "--steps", "30000", "--seed", "0")
