@@ -273,3 +273,54 @@ def test_calibrate_uncertainty_measures_the_others_prediction_errors(tmp_path):
     assert overlap[1.0] is None and overlap[3.0] < overlap[2.0] <= 30  # 1 sigma leaves room in the lane
     with pytest.raises(SystemExit, match="not both"):
         module.main(["model.zip", "--untrained"])
+
+
+def test_eval_checkpoints_matches_evaluate_and_resumes(tmp_path, capsys):
+    """``eval_checkpoints.py``: each selected checkpoint's rates equal ``sb3_irp.evaluate`` on the same seeds, the
+    interval holds the rate, a second call with one more budget evaluates only that one, bad input is refused."""
+    from sb3_irp import train
+    from sb3_irp.evaluate import evaluate
+
+    folder = tmp_path / "logs"
+    train.main(
+        ["--algo", "ddpg", "--env", "irp-obstacles-v0", "--seed", "0", "-f", str(folder), "-n", "90",
+         "--save-freq", "30", "-params", "learning_starts:40", "batch_size:8", "buffer_size:200"]
+    )  # fmt: skip
+    run = folder / "ddpg" / "irp-obstacles-v0_1"
+    module = load_script("eval_checkpoints.py")
+    assert sorted(module.checkpoints(run)) == [30, 60, 90]
+    out = tmp_path / "ckpt.json"
+    common = ["-n", "2", "--seed", "7", "-o", str(out), "--no-progress"]
+    assert module.main([f"mine={run}", "--steps", "30", "90", *common, "--plot", str(tmp_path / "c.png")]) == 0
+    data = json.loads(out.read_text())
+    assert sorted(data["runs"]["mine"], key=int) == ["30", "90"] and (tmp_path / "c.png").stat().st_size > 0
+    for steps in ("30", "90"):
+        ref = evaluate(["--model", str(run / f"rl_model_{steps}_steps.zip"), "-n", "2", "--seed", "7", "-o",
+                        str(tmp_path / f"ref{steps}.json"), "--no-progress"])  # fmt: skip
+        entry = data["runs"]["mine"][steps]
+        for rate in module.RATES:
+            assert entry[rate] == pytest.approx(ref[rate])
+            lo, hi = entry[rate.replace("_rate", "_ci")]
+            assert lo <= entry[rate] <= hi
+    # resume: the two entries are kept (not re-evaluated), the new budget is added
+    calls = []
+    original = module.evaluate_checkpoint
+    module.evaluate_checkpoint = lambda path, n, seed: calls.append(path) or original(path, n, seed)
+    assert module.main([f"mine={run}", "--every", "30", *common]) == 0
+    assert [p.name for p in calls] == ["rl_model_60_steps.zip"]
+    assert sorted(json.loads(out.read_text())["runs"]["mine"], key=int) == ["30", "60", "90"]
+    assert "mine" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no checkpoint at"):
+        module.main([str(run), "--steps", "45", *common])
+    with pytest.raises(SystemExit, match="no rl_model"):
+        module.main([str(tmp_path), "--every", "30", *common])
+    with pytest.raises(SystemExit, match="labelled"):
+        module.main([f"a={run}", f"a={run}", "--every", "30", *common])
+
+
+def test_wilson_interval():
+    module = load_script("eval_checkpoints.py")
+    lo, hi = module.wilson(0, 50)
+    assert lo == 0.0 and 0.05 < hi < 0.09  # the rule of three's neighbourhood: 3/50 = 0.06
+    lo, hi = module.wilson(25, 50)
+    assert lo == pytest.approx(0.366, abs=2e-3) and hi == pytest.approx(0.634, abs=2e-3)
