@@ -13,8 +13,9 @@ env built with the run's training kwargs), so that all checkpoints and runs see 
 The TensorBoard ``eval/`` curves of a run use 10 episodes on the callback's own seeds; this gives the
 held-out numbers (``--episodes`` of them) at chosen budgets, with a 95 % Wilson interval on each rate.
 The output JSON is rewritten after every checkpoint and read back on the next call: an interrupted call
-resumes, and adding a run or a budget evaluates only what is new (entries are kept only when their
-episodes and seed match). ``--plot`` draws success, collision and off-road rate against steps.
+resumes, and adding a run or a budget evaluates only what is new. Earlier entries of a run given again
+are kept (also budgets not asked for this time) when their episodes, seed and checkpoint file match; the
+runs not given again are dropped. ``--plot`` draws success, collision and off-road rate against steps.
 """
 
 from __future__ import annotations
@@ -163,13 +164,13 @@ def main(argv: list[str] | None = None) -> int:
         chosen = select(available, args.every, args.steps)
         if not chosen:
             raise SystemExit(f"{folder}: no checkpoint at a multiple of --every {args.every} (have {sorted(available)})")
-        runs[label] = {}
-        for steps, path in chosen.items():
-            old = previous.get(label, {}).get(str(steps))
-            if old is not None and Path(old["model"]).resolve() == path.resolve():
-                runs[label][str(steps)] = old
-            else:
-                todo.append((label, steps, path))
+        # earlier entries of this run are kept, also budgets not asked for this time
+        runs[label] = {
+            steps: entry
+            for steps, entry in previous.get(label, {}).items()
+            if Path(entry["model"]).resolve() == available.get(int(steps), Path()).resolve()
+        }
+        todo += [(label, steps, path) for steps, path in chosen.items() if str(steps) not in runs[label]]
 
     def save() -> None:
         output.parent.mkdir(parents=True, exist_ok=True)

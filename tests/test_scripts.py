@@ -309,6 +309,11 @@ def test_eval_checkpoints_matches_evaluate_and_resumes(tmp_path, capsys):
     assert module.main([f"mine={run}", "--every", "30", *common]) == 0
     assert [p.name for p in calls] == ["rl_model_60_steps.zip"]
     assert sorted(json.loads(out.read_text())["runs"]["mine"], key=int) == ["30", "60", "90"]
+    # a call with fewer budgets keeps the others; other episodes or another seed start afresh
+    assert module.main([f"mine={run}", "--steps", "60", *common]) == 0
+    assert len(calls) == 1 and sorted(json.loads(out.read_text())["runs"]["mine"], key=int) == ["30", "60", "90"]
+    assert module.main([f"mine={run}", "--steps", "60", "-n", "1", "--seed", "7", "-o", str(out), "--no-progress"]) == 0
+    assert len(calls) == 2 and sorted(json.loads(out.read_text())["runs"]["mine"]) == ["60"]
     assert "mine" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no checkpoint at"):
         module.main([str(run), "--steps", "45", *common])
