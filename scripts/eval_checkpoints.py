@@ -14,8 +14,9 @@ The TensorBoard ``eval/`` curves of a run use 10 episodes on the callback's own 
 held-out numbers (``--episodes`` of them) at chosen budgets, with a 95 % Wilson interval on each rate.
 The output JSON is rewritten after every checkpoint and read back on the next call: an interrupted call
 resumes, and adding a run or a budget evaluates only what is new. Earlier entries of a run given again
-are kept (also budgets not asked for this time) when their episodes, seed and checkpoint file match; the
-runs not given again are dropped. ``--plot`` draws success, collision and off-road rate against steps.
+are kept (also budgets not asked for this time) when their episodes, seed and checkpoint file match, and
+runs of earlier calls that are not given again stay in the file. Another ``--episodes`` or ``--seed``
+starts a new file. ``--plot`` draws success, collision and off-road rate against steps.
 """
 
 from __future__ import annotations
@@ -154,9 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     previous = load_previous(output, args.episodes, args.seed)
     todo: list[tuple[str, int, Path]] = []
     runs: dict[str, dict[str, dict[str, Any]]] = {}
+    given: set[str] = set()
     for text in args.runs:
         label, folder = parse_run(text)
-        if label in runs:
+        if label in given:
             raise SystemExit(f"two runs are labelled {label!r}: give them distinct LABEL=PATH names")
         available = checkpoints(folder)
         if not available:
@@ -164,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         chosen = select(available, args.every, args.steps)
         if not chosen:
             raise SystemExit(f"{folder}: no checkpoint at a multiple of --every {args.every} (have {sorted(available)})")
+        given.add(label)
         # earlier entries of this run are kept, also budgets not asked for this time
         runs[label] = {
             steps: entry
@@ -171,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
             if Path(entry["model"]).resolve() == available.get(int(steps), Path()).resolve()
         }
         todo += [(label, steps, path) for steps, path in chosen.items() if str(steps) not in runs[label]]
+    # runs of earlier calls not given this time stay in the file (and in the table and plot)
+    runs.update({label: entries for label, entries in previous.items() if label not in given})
 
     def save() -> None:
         output.parent.mkdir(parents=True, exist_ok=True)

@@ -314,6 +314,9 @@ def test_eval_checkpoints_matches_evaluate_and_resumes(tmp_path, capsys):
     assert len(calls) == 1 and sorted(json.loads(out.read_text())["runs"]["mine"], key=int) == ["30", "60", "90"]
     assert module.main([f"mine={run}", "--steps", "60", "-n", "1", "--seed", "7", "-o", str(out), "--no-progress"]) == 0
     assert len(calls) == 2 and sorted(json.loads(out.read_text())["runs"]["mine"]) == ["60"]
+    # another run added later: the earlier run stays
+    assert module.main([f"other={run}", "--steps", "30", "-n", "1", "--seed", "7", "-o", str(out), "--no-progress"]) == 0
+    assert sorted(json.loads(out.read_text())["runs"]) == ["mine", "other"]
     assert "mine" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="no checkpoint at"):
         module.main([str(run), "--steps", "45", *common])
