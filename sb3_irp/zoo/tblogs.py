@@ -126,9 +126,10 @@ def load_runs(
     for root in roots:
         label, path = parse_root(root)
         for run_dir in find_run_dirs([path]):
-            if run_dir.resolve() in seen:
+            key = run_dir.resolve()
+            if key in seen:
                 continue
-            seen.add(run_dir.resolve())
+            seen.add(key)
             run = _load_run(run_dir, label, tags, algos, envs)
             if run is not None:
                 runs.append(run)
