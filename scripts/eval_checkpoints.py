@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         runs[label] = {
             steps: entry
             for steps, entry in previous.get(label, {}).items()
-            if Path(entry["model"]).resolve() == available.get(int(steps), Path()).resolve()
+            if (path := available.get(int(steps))) is not None and Path(entry["model"]).resolve() == path.resolve()
         }
         todo += [(label, steps, path) for steps, path in chosen.items() if str(steps) not in runs[label]]
     # runs of earlier calls not given this time stay in the file (and in the table and plot)
