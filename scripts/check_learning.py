@@ -59,7 +59,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--uncertainty", action="store_true")
     parser.add_argument("--steps", type=int, default=30_000)
     parser.add_argument("--episodes", type=int, default=20)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=100, help="training seed (validation protocol: 100-104)")
+    parser.add_argument(
+        "--eval-seed",
+        type=int,
+        default=20_000,
+        help="first evaluation episode seed (validation protocol: 20000; the test episodes start at 10000)",
+    )
     parser.add_argument("--margin", type=float, default=0.2, help="required success-rate improvement")
     parser.add_argument("--net-arch", type=int, nargs="+", default=[64, 64])
     parser.add_argument("--batch", type=int, default=64)
@@ -141,7 +147,7 @@ def main() -> int:
     model = make_model(args)
     if args.actor_lr is not None:
         set_actor_lr(model, args.actor_lr)
-    eval_seed = 10_000 + args.seed
+    eval_seed = args.eval_seed
     before = evaluate(model, args.env, config, args.episodes, eval_seed)
     print(f"untrained: {before}", flush=True)
     t0 = time.time()
