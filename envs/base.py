@@ -296,6 +296,7 @@ def validate_config(config: dict[str, Any]) -> None:
     _number("action_ranges.v_max", r["v_max"], 0.0, lo_open=True)
     _number("action_ranges.ds_margin", r["ds_margin"], 0.0)
     _number("action_ranges.ds_ratio", r["ds_ratio"], 0.0)
+    _number("action_ranges.edge_margin", r["edge_margin"], 0.0)
     _number("control_ranges.acceleration", c["control_ranges"]["acceleration"], 0.0, lo_open=True)
     _number("control_ranges.steering", c["control_ranges"]["steering"], 0.0, math.pi / 4)
 
@@ -537,7 +538,7 @@ class IRPEnv(AbstractEnv):
         if goal_mode:
             # tracked mode: the start ``_perceive`` put into the world (the same inputs, computed once)
             start = self._start if self._start is not None else self._planning_start()
-            goal = goal_from_action(a, start, self.world_spec)
+            goal = goal_from_action(a, start, self._road_vec, self.world_spec)
             p = plan(start, goal)
             self._plan, self._goal = p, goal
             if perfect:

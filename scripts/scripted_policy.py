@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             if seen.any():
                 last = np.nanmax([last, float(np.max(info["world"]["others"][seen, 0, OTH_S])) - s0])
             goal = scripted_goal(info["world"], args)
-            a = np.clip(action_from_goal(goal, info["world"]["ego"], spec), -1.0, 1.0)
+            a = np.clip(action_from_goal(goal, info["world"]["ego"], info["world"]["road"], spec), -1.0, 1.0)
             _, _, terminated, truncated, info = env.step(a)
             done = terminated or truncated
         result = envs.episode_outcome(info)

@@ -49,7 +49,7 @@ DIMS = ("T", "d", "s", "v")
 
 def first_reward(ego, action, others, mask, road, spec) -> th.Tensor:
     """``R_{t, delta}`` the world model predicts for ``action`` (``[B, 1]``): one ``dt`` along its plan."""
-    ego1 = advance(ego, plan(ego, goal_from_action(action, ego, spec)), th.tensor(spec.dt, dtype=ego.dtype))
+    ego1 = advance(ego, plan(ego, goal_from_action(action, ego, road, spec)), th.tensor(spec.dt, dtype=ego.dtype))
     r, _, _ = reward(ego, ego1, others[:, :, 1], mask, road, spec)
     return r[:, None]
 

@@ -202,7 +202,7 @@ def test_predicted_reward_from_world_t_equals_env_reward():
         for t, r_env in enumerate(rewards):
             w0, w1 = worlds[t], worlds[t + 1]
             ego0 = w0["ego"]
-            p = plan(ego0, goal_from_action(acts[t], ego0, spec))
+            p = plan(ego0, goal_from_action(acts[t], ego0, w0["road"], spec))
             ego1 = advance(ego0, p, np.float32(spec.dt))
             np.testing.assert_allclose(ego1, w1["ego"], rtol=1e-5, atol=1e-4)
             r, collided, _ = reward(ego0, ego1, w0["others"][:, 1], w0["mask"], w0["road"], spec)
@@ -223,7 +223,7 @@ def test_oracle_sees_the_true_future():
     for seed in range(3):
         _, info = env.reset(seed=seed)
         a0 = np.array([1.0, 0.1, 0.0, 0.3])  # T = 5 s
-        goal = goal_from_action(a0, info["world"]["ego"].astype(np.float64), spec)
+        goal = goal_from_action(a0, info["world"]["ego"].astype(np.float64), info["world"]["road"], spec)
         env.step(a0)
         future = env._oracle_future()  # [N, H+1, 7] from t = dt
         cv = predictors.constant_velocity(env._true_others(), spec.prediction_steps, spec.dt)
@@ -231,7 +231,7 @@ def test_oracle_sees_the_true_future():
         for k in range(spec.prediction_steps):
             g = goal.copy()
             g[L.G_T] -= (k + 1) * spec.dt
-            env.step(action_from_goal(g, env._true_ego, spec))
+            env.step(action_from_goal(g, env._true_ego, env._road_vec, spec))
             actual.append(env._true_others())
         actual = np.stack(actual, axis=1)
         np.testing.assert_allclose(future, actual, atol=1e-6)
@@ -361,7 +361,7 @@ def test_tracked_world_ego_is_the_planning_start():
     for _ in range(40):
         ego = info["world"]["ego"].astype(np.float64)
         a = rng.uniform(-1.0, 1.0, 4)
-        expected = advance(ego, plan(ego, goal_from_action(a, ego, spec)), taus)
+        expected = advance(ego, plan(ego, goal_from_action(a, ego, info["world"]["road"], spec)), taus)
         _, _, term, trunc, info = env.step(a)
         executed = advance(ego, env._plan, taus)
         np.testing.assert_allclose(executed[:, :6], expected[:, :6], rtol=1e-5, atol=2e-3)
@@ -398,10 +398,20 @@ def test_termination_collision_offroad_and_time_limit():
     assert envs.episode_outcome(info) == "is_collision"
     assert r < -4.0
 
-    env = make("irp-traffic-v0", perfect_tracking=True, lanes_count=1, traffic_count=0, **ZERO_NOISE)
+    # the widest lateral goal keeps the car on a one-lane road (the goal range is the drivable width) ...
+    env = make("irp-traffic-v0", perfect_tracking=True, lanes_count=1, traffic_count=0, duration=8.0, **ZERO_NOISE)
     env.reset(seed=0)
     for _ in range(100):
-        _, r, term, trunc, info = env.step(np.array([-1.0, 1.0, 0.0, 0.0]))  # d_target = +5 m on a 4 m road
+        _, r, term, trunc, info = env.step(np.array([-1.0, 1.0, 0.0, 0.0]))
+        if term or trunc:
+            break
+    edge = 2.0 - 0.5 * env.vehicle.WIDTH - env.world_spec.actions.edge_margin
+    assert trunc and not info["is_offroad"] and info["final_d"] == pytest.approx(edge, abs=0.02)
+    # ... while a steering command leaves it
+    env = make("irp-traffic-v0", action="control", lanes_count=1, traffic_count=0, **ZERO_NOISE)
+    env.reset(seed=0)
+    for _ in range(100):
+        _, r, term, trunc, info = env.step(np.array([0.5, 1.0]))
         if term or trunc:
             break
     assert term and info["is_offroad"] and not info["is_collision"]

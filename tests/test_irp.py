@@ -187,14 +187,15 @@ def test_warns_when_critic_targets_fall_below_the_smallest_return():
 @pytest.mark.parametrize("ends", [-5.0, -400.0])
 def test_min_return_is_the_smallest_return_the_reward_pays(gamma, ends):
     """Brute force: the worst return is either the floor's stream forever or ``k`` floored steps and then
-    the worst ending; :func:`min_return` is the minimum over ``k`` (and ``None`` without a floor)."""
+    the worst ending (which pays its outcome alone); :func:`min_return` is the minimum over ``k`` (and
+    ``None`` without a floor). On the road a step pays at least ``no_collision * exp(floor / no_collision)``."""
     w = dataclasses.replace(RewardWeights(), collision=ends, offroad=min(ends, -5.0))
     spec = WorldSpec(reward=w)
-    r_on, r_end = w.penalty_floor + w.no_collision, w.penalty_floor + min(w.collision, w.offroad)
+    r_on, r_end = w.no_collision * np.exp(w.penalty_floor / w.no_collision), min(w.collision, w.offroad)
     ks = np.arange(5000)
     worst_ending = np.min(r_on * (1 - gamma**ks) / (1 - gamma) + gamma**ks * r_end)
     assert min_return(spec, gamma) == pytest.approx(min(worst_ending, r_on / (1 - gamma)), rel=1e-9)
-    assert min_return(WorldSpec(), 0.99) == pytest.approx(-250.0)
+    assert min_return(WorldSpec(), 0.99) == pytest.approx(-5.0)
     assert min_return(WorldSpec(reward=dataclasses.replace(w, penalty_floor=None)), gamma) is None
 
 

@@ -68,7 +68,7 @@ def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
     a0 = np.array([1.0, rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5), rng.uniform(-0.2, 0.4)], dtype=np.float32)
     if crash:  # full speed along the lane centre into the parked car ahead
         a0 = np.array([1.0, 0.0, 0.0, 1.0], dtype=np.float32)
-    goal = goal_from_action(a0.astype(np.float64), world0["ego"].astype(np.float64), spec)  # T = 5 s
+    goal = goal_from_action(a0.astype(np.float64), world0["ego"].astype(np.float64), world0["road"], spec)  # T = 5 s
     paid, obs, ended, k = [], None, False, 0
     action = a0
     for k in range(h):
@@ -80,7 +80,7 @@ def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
         assert not truncated
         g = goal.copy()
         g[G_T] -= (k + 1) * spec.dt
-        action = action_from_goal(g, info["world"]["ego"].astype(np.float64), spec).astype(np.float32)
+        action = action_from_goal(g, info["world"]["ego"].astype(np.float64), info["world"]["road"], spec).astype(np.float32)
         assert np.all(np.abs(action) <= 1.0 + 1e-6)
 
     assert ended == crash

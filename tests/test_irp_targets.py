@@ -120,7 +120,7 @@ def reference_target(
             o = th.as_tensor(obs, dtype=th.float64)[None]
             return max(min(float(th.cat(critic(o, actor(o)), dim=1).min()), value_max), value_min)
 
-    p0 = plan(ego0, goal_from_action(a0, ego0, spec))
+    p0 = plan(ego0, goal_from_action(a0, ego0, road, spec))
     egos = [ego0]
     if prediction == "rp":
         for k in range(1, h + 1):
@@ -133,7 +133,7 @@ def reference_target(
             if since == replan_steps:
                 e_seen, o_seen = seen(ego, k)
                 a = pi(features(e_seen, o_seen, mask, road, spec))
-                p, start, since = plan(ego, goal_from_action(a, ego, spec)), ego, 0
+                p, start, since = plan(ego, goal_from_action(a, ego, road, spec)), ego, 0
             since += 1
             ego = advance(start, p, np.float64(since * dt))
             egos.append(ego)
@@ -349,14 +349,14 @@ def test_near_miss_is_safe_for_rp_and_a_collision_under_up():
     # straight action: T = 3 s, d_target = 0, s_target = s + T v, s_dot_target = v
     from sb3_irp.world import action_from_goal
 
-    action = action_from_goal(np.array([3.0, 0.0, 3.0 * v, v]), ego, spec)
+    road = np.array([16.7, 10.0, -6.0, 6.0, 400.0, 4.0])
+    action = action_from_goal(np.array([3.0, 0.0, 3.0 * v, v]), ego, road, spec)
     assert np.all(np.abs(action) <= 1.0)
     gap = 0.3
     parked = np.zeros((spec.max_others, 7))
     parked[0] = [15.0, 1.8 / 2 + gap + 1.8 / 2, 0.0, 4.5, 1.8, 0.0, 0.0]
     mask = np.zeros(spec.max_others)
     mask[0] = 1.0
-    road = np.array([16.7, 10.0, -6.0, 6.0, 400.0, 4.0])
     outs = {}
     for name, s, up in (("rp", spec, False), ("rp_up", spec_up, True)):
         actor, critic = make_nets(s)

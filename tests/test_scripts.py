@@ -179,8 +179,8 @@ def test_target_sweep_matches_a_per_sample_reference():
                 for v in values:
                     a = anchor[i].copy()  # the line runs through the rollout model's own action
                     a[j] = v
-                    ego1 = advance(ego, plan(ego, goal_from_action(a, ego, spec)), np.float64(spec.dt))
                     oth, mask, road = (world[k][i].astype(np.float64) for k in ("others", "mask", "road"))
+                    ego1 = advance(ego, plan(ego, goal_from_action(a, ego, road, spec)), np.float64(spec.dt))
                     r, _, _ = reward(ego, ego1, oth[:, 1], mask, road, spec)
                     ys.append(float(r) + model.gamma * const)
                 ys = np.array(ys)

@@ -26,6 +26,8 @@ from sb3_irp.world import layout as L
 from sb3_irp.world.layout import WorldSpec
 
 SPEC = WorldSpec()
+#: a 3-lane road seen from the middle lane (speed limit, v_des, D_MIN, D_MAX, goal s, lane width)
+ROAD = np.array([13.89, 13.89, -6.0, 6.0, 300.0, 4.0])
 
 
 def random_ego(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -61,7 +63,7 @@ def test_planner_matches_linear_solve_and_hits_boundaries():
     rng = np.random.default_rng(0)
     n = 200
     ego = random_ego(rng, n)
-    goal = goal_from_action(rng.uniform(-1, 1, (n, 4)), ego, SPEC)
+    goal = goal_from_action(rng.uniform(-1, 1, (n, 4)), ego, ROAD, SPEC)
     p = plan(ego, goal)
     for i in range(n):
         T = goal[i, L.G_T]
@@ -93,7 +95,7 @@ def test_quintic_is_jerk_optimal():
     """Adding any polynomial with zero boundary values (pos/vel/acc at 0 and T) adds jerk."""
     rng = np.random.default_rng(1)
     ego = random_ego(rng, 20)
-    goal = goal_from_action(rng.uniform(-1, 1, (20, 4)), ego, SPEC)
+    goal = goal_from_action(rng.uniform(-1, 1, (20, 4)), ego, ROAD, SPEC)
     p = plan(ego, goal)
     for i in range(20):
         T = float(goal[i, L.G_T])
@@ -112,7 +114,7 @@ def test_quintic_is_jerk_optimal():
 def test_past_horizon_holds_goal_state_and_bellman_replan():
     rng = np.random.default_rng(2)
     ego = random_ego(rng, 50)
-    goal = goal_from_action(rng.uniform(-1, 1, (50, 4)), ego, SPEC)
+    goal = goal_from_action(rng.uniform(-1, 1, (50, 4)), ego, ROAD, SPEC)
     p = plan(ego, goal)
     T = goal[:, L.G_T]
     late = evaluate(p, T + 2.0)
@@ -144,7 +146,7 @@ def test_state_after_one_step_is_affine_in_the_goal_along_d_s_v():
         for v in values:
             a = base.copy()
             a[:, j] = v
-            states.append(advance(ego, plan(ego, goal_from_action(a, ego, SPEC)), np.full(n, SPEC.dt))[:, fields])
+            states.append(advance(ego, plan(ego, goal_from_action(a, ego, ROAD, SPEC)), np.full(n, SPEC.dt))[:, fields])
         states = np.stack(states, axis=1)  # [n, 5, fields]
         second_diff[j] = np.abs(states[:, 2:] - 2.0 * states[:, 1:-1] + states[:, :-2]).max()
         spread = np.abs(states[:, -1] - states[:, 0]).max()
@@ -158,9 +160,9 @@ def test_action_goal_roundtrip_and_clipping():
     rng = np.random.default_rng(3)
     ego = random_ego(rng, 100)
     a = rng.uniform(-1, 1, (100, 4))
-    np.testing.assert_allclose(action_from_goal(goal_from_action(a, ego, SPEC), ego, SPEC), a, atol=1e-9)
-    g = goal_from_action(np.full((1, 4), 3.0), ego[:1], SPEC)
-    np.testing.assert_allclose(g, goal_from_action(np.ones((1, 4)), ego[:1], SPEC))
+    np.testing.assert_allclose(action_from_goal(goal_from_action(a, ego, ROAD, SPEC), ego, ROAD, SPEC), a, atol=1e-9)
+    g = goal_from_action(np.full((1, 4), 3.0), ego[:1], ROAD, SPEC)
+    np.testing.assert_allclose(g, goal_from_action(np.ones((1, 4)), ego[:1], ROAD, SPEC))
     assert SPEC.actions.t_min <= g[0, L.G_T] <= SPEC.actions.t_max
 
 
@@ -300,19 +302,54 @@ def test_reward_matches_loop_reference():
             + w.d * abs(e1[L.EGO_D])
             + w.v * abs(e1[L.EGO_S_DOT] - 13.89)
         )
-        ref = max(penalties, w.penalty_floor) + (w.collision if ref_col else w.offroad if ref_off else w.no_collision)
+        # a step that ends the episode pays its outcome; one on the road the bonus and the floored penalties
+        going_on = w.no_collision * np.exp(max(penalties, w.penalty_floor) / w.no_collision)
+        ref = w.collision if ref_col else w.offroad if ref_off else going_on
         assert col[i] == ref_col and off[i] == ref_off
         assert r[i] == pytest.approx(ref, abs=1e-9)
         n_col += ref_col
-        n_floored += penalties < w.penalty_floor
+        n_floored += (penalties < w.penalty_floor) and not (ref_col or ref_off)
     assert 0 < n_col < 256 and 0 < off.sum() < 256
     assert 0 < n_floored < 256  # the floor is exercised, and it is not all there is
     rt, _, _ = reward(*(torch.tensor(x) for x in (ego, ego_next, others, mask, road)), SPEC)
     np.testing.assert_allclose(rt.numpy(), r, atol=1e-9)
-    # without the floor (the paper's reward) the penalties are unbounded below
+    # the paper's reward (no floor): penalties on every step, terminal ones included, unbounded below
     raw = dataclasses.replace(SPEC, reward=dataclasses.replace(SPEC.reward, penalty_floor=None))
     r_raw, _, _ = reward(ego, ego_next, others, mask, road, raw)
-    assert np.all(r_raw <= r) and int(np.sum(r_raw < r)) == n_floored
+    assert np.all(r_raw <= r + 1e-12)  # exp(x) >= 1 + x on the road; an ending's penalties are dropped
+    assert np.min(r_raw) < min(w.collision, w.offroad) - 1.0  # below anything the floored reward pays
+
+
+def test_no_ending_pays_more_than_going_on():
+    """The reward's bounds: every step on the road pays >= 0 and every ending pays <= the bootstrap's lower
+    clip, so no target can rank leaving the road or crashing above staying (the default reward)."""
+    from sb3_irp.irp.irp import max_return, min_return
+
+    rng = np.random.default_rng(11)
+    ego, others, mask, road = random_scene(rng, 2048)
+    ego_next = random_ego(rng, 2048)
+    ego_next[:, L.EGO_S] = ego[:, L.EGO_S] + rng.uniform(0, 2, 2048)
+    ego_next[:, L.EGO_D] = rng.uniform(-7, 7, 2048)
+    ego_next[:, L.EGO_D_DDOT] = rng.normal(0, 30, 2048)
+    ego_next[:, L.EGO_S_DOT] = rng.uniform(0, 20, 2048)
+    r, col, off = reward(ego, ego_next, others, mask, road, SPEC)
+    ended = col | off
+    assert 0 < ended.sum() < 2048
+    w, gamma = SPEC.reward, 0.99
+    lo, hi = min_return(SPEC, gamma), max_return(SPEC, gamma)
+    assert np.all(r[~ended] > 0.0) and np.all(r[~ended] <= w.no_collision)
+    assert np.all(r[ended] <= lo)  # every ending pays at most the lowest value a continuation is clipped to
+    assert lo == pytest.approx(min(w.collision, w.offroad)) and hi == pytest.approx(w.no_collision / (1 - gamma))
+    # strictly decreasing in a penalty, also where the linear sum is far below -no_collision (a slow car)
+    slow = ego_next.copy()
+    slow[:, L.EGO_S_DOT] = rng.uniform(0.5, 3.0, 2048)
+    slow[:, L.EGO_D_DDOT] = rng.uniform(-1.0, 1.0, 2048)  # drivable plans: above the floor
+    slower = slow.copy()
+    slower[:, L.EGO_S_DOT] -= 0.5
+    r1, c1, o1 = reward(ego, slow, others, mask, road, SPEC)
+    r2, c2, o2 = reward(ego, slower, others, mask, road, SPEC)
+    on = ~(c1 | o1 | c2 | o2)
+    assert on.sum() > 100 and np.all(r2[on] < r1[on])
 
 
 def test_inflation_equals_ellipse_support():
@@ -347,7 +384,7 @@ def test_torch_world_arrays_keep_fields_contiguous_with_the_values_of_a_plain_st
     cov = torch.as_tensor(SPEC.covariances()[0][3][:2, :2])
 
     def pipeline():
-        p = plan(ego, goal_from_action(action, ego, SPEC))
+        p = plan(ego, goal_from_action(action, ego, road, SPEC))
         ego1 = advance(ego, p, torch.tensor(0.3, dtype=torch.float64))
         seen = inflate_ego(ego1, cov, 2.0)
         return {"lon": p.lon, "ego1": ego1, "seen": seen, "obs": features(seen, others, mask, road, SPEC)}
@@ -363,3 +400,37 @@ def test_torch_world_arrays_keep_fields_contiguous_with_the_values_of_a_plain_st
     seen0 = fields_outermost["seen"][0].numpy()
     obs_np = features(seen0, others[0].numpy(), mask[0].numpy(), road[0].numpy(), SPEC)
     np.testing.assert_allclose(obs_np, fields_outermost["obs"][0].numpy(), rtol=1e-12, atol=1e-12)
+
+
+def test_goal_range_is_the_drivable_width():
+    """Every lateral goal keeps the whole car on the road, whatever lane the road is seen from; ``a_d = 0``
+    is the target lane's centre, ``a_d = +-1`` the two ends of the drivable width (capped at ``d_max``)."""
+    from sb3_irp.world import goal_range_d
+
+    rng = np.random.default_rng(12)
+    w = SPEC.actions
+    for lane in range(3):  # a 3-lane road seen from each lane: D_MIN, D_MAX relative to that lane's centre
+        road = np.array([13.89, 13.89, -2.0 - 4.0 * lane, 10.0 - 4.0 * lane, 300.0, 4.0])
+        ego = random_ego(rng, 400)
+        a = rng.uniform(-1.2, 1.2, (400, 4))
+        d = goal_from_action(a, ego, road, SPEC)[:, L.G_D]
+        half = 0.5 * ego[:, L.EGO_WIDTH]
+        assert np.all(d - half >= road[2] + w.edge_margin - 1e-9) and np.all(d + half <= road[3] - w.edge_margin + 1e-9)
+        assert np.all(np.abs(d) <= w.d_max + 1e-9)
+        lo, hi = goal_range_d(ego, road, SPEC)
+        for a_d, expected in ((-1.0, lo), (0.0, np.zeros(400)), (1.0, hi)):
+            act = np.zeros((400, 4))
+            act[:, 1] = a_d
+            np.testing.assert_allclose(goal_from_action(act, ego, road, SPEC)[:, L.G_D], expected, atol=1e-12)
+        # monotone in a_d, and the inverse recovers the action
+        grid = np.linspace(-1, 1, 41)
+        acts = np.zeros((41, 4))
+        acts[:, 1] = grid
+        dg = goal_from_action(acts, ego[:1].repeat(41, 0), road, SPEC)
+        assert np.all(np.diff(dg[:, L.G_D]) > 0)
+        np.testing.assert_allclose(action_from_goal(dg, ego[:1].repeat(41, 0), road, SPEC), acts, atol=1e-9)
+    # the edge lanes: one side reaches the neighbouring lane, the other stops at the road edge
+    ego = random_ego(rng, 1)
+    ego[:, L.EGO_WIDTH] = 1.8
+    lo, hi = goal_range_d(ego, np.array([13.89, 13.89, -2.0, 10.0, 300.0, 4.0]), SPEC)
+    assert float(lo[0]) == pytest.approx(-2.0 + 0.9 + w.edge_margin) and float(hi[0]) == pytest.approx(w.d_max)

@@ -142,7 +142,7 @@ class FakeWorldEnv(gym.Env):
     def step(self, action):
         spec = self.world_spec
         ego = self._ego
-        goal = goal_from_action(np.asarray(action, dtype=np.float64), ego, spec)
+        goal = goal_from_action(np.asarray(action, dtype=np.float64), ego, self._road, spec)
         ego_next = advance(ego, plan(ego, goal), np.float64(spec.dt))
         others_next = self._others.copy()
         others_next[:, OTH_S] += others_next[:, OTH_V_S] * spec.dt

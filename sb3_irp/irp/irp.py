@@ -42,18 +42,17 @@ def max_return(spec: WorldSpec, gamma: float) -> float | None:
 
 def min_return(spec: WorldSpec, gamma: float) -> float | None:
     """The smallest discounted return the reward can pay, or ``None`` without ``penalty_floor`` (the
-    reward is then unbounded below) or with a positive penalty weight.
+    paper's reward, unbounded below) or with a positive penalty weight.
 
-    Every step pays at least ``floor + no_collision`` while the episode goes on and at least
-    ``r_end = floor + min(collision, offroad)`` on the step that ends it, so a return is a convex
-    combination ``(1 - gamma^k) * (floor + no_collision) / (1 - gamma) + gamma^k * r_end`` (``k`` steps,
-    then the end), at least the smaller of the two. Defaults (floor -3, gamma 0.99): -250.
+    With a floor every step on the road pays ``> 0`` and the step that ends the episode pays exactly
+    ``collision`` or ``offroad`` (:func:`sb3_irp.world.reward`), so no return is below
+    ``min(collision, offroad, 0)`` (-5 by default), which is also the most an ending pays: a bootstrap
+    clipped below at this value never ranks ending above going on.
     """
     w = spec.reward
     if w.penalty_floor is None or max_return(spec, gamma) is None:
         return None
-    floor = min(float(w.penalty_floor), 0.0)
-    return min((floor + w.no_collision) / (1.0 - gamma), floor + min(w.collision, w.offroad), 0.0)
+    return min(w.collision, w.offroad, 0.0)
 
 
 def _as_world_spec(spec: Any) -> WorldSpec:
@@ -98,7 +97,7 @@ class IRP(DDPG):
         learned in our runs where the paper's choice did not ("Learning check", 11 and 13).
     :param clip_bootstrap: clip the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` to the returns the reward
         can pay: from above at ``r_max / (1 - gamma)`` (:func:`max_return`) and, with the reward's
-        ``penalty_floor``, from below at :func:`min_return` (-250 by default). A value outside is the
+        ``penalty_floor``, from below at :func:`min_return` (-5 by default). A value outside is the
         critic's extrapolation, which fed on itself and diverged in the learning checks even with two
         critics, upward (``docs/algorithm.md``, "Learning check", 3) and downward (IRP+UP in the
         scenario-2 grid). Not in the paper; ``False`` is the paper's target. Needs a reward bounded above

@@ -264,7 +264,7 @@ class TargetBuilder:
         others = others[:, :, : h + 1].transpose(1, 2)  # [B, H'+1, K, 7]
         if self.uncertainty:
             others = self._inflate_others(others, self.others_cov[:, None])
-        plan0 = plan(ego0, goal_from_action(action0, ego0, spec))
+        plan0 = plan(ego0, goal_from_action(action0, ego0, road, spec))
         if self.prediction == "rp":
             taus = dt * th.arange(1, h + 1, dtype=ego0.dtype, device=ego0.device)
             p = Plan(lon=plan0.lon[:, None], lat=plan0.lat[:, None], T=plan0.T[:, None])
@@ -298,7 +298,7 @@ class TargetBuilder:
 
     def _irp_world(self, ego, action, others_next, mask, road, cov_next):
         """The world-model part of a re-planning step (goal, plan, advance, inflate, ``f``)."""
-        p = plan(ego, goal_from_action(action, ego, self.spec))
+        p = plan(ego, goal_from_action(action, ego, road, self.spec))
         return (p, *self._hold_world(ego, p, self._taus[0], others_next, mask, road, cov_next))
 
     def _hold_world(self, ego_j, p, tau, others_next, mask, road, cov_next):

@@ -7,7 +7,16 @@ numpy arrays (batch of one), the learner with torch tensors (batch x horizon).
 from sb3_irp.world.collision import boxes_overlap, ego_collides
 from sb3_irp.world.features import features
 from sb3_irp.world.layout import WorldSpec
-from sb3_irp.world.planner import Plan, action_from_goal, advance, evaluate, goal_from_action, plan, quintic_coefficients
+from sb3_irp.world.planner import (
+    Plan,
+    action_from_goal,
+    advance,
+    evaluate,
+    goal_from_action,
+    goal_range_d,
+    plan,
+    quintic_coefficients,
+)
 from sb3_irp.world.reward import is_offroad, reward
 from sb3_irp.world.uncertainty import inflate_ego, inflate_others, inflate_size, inflate_world, propagate_covariance
 
@@ -21,6 +30,7 @@ __all__ = [
     "evaluate",
     "features",
     "goal_from_action",
+    "goal_range_d",
     "inflate_ego",
     "inflate_others",
     "inflate_size",

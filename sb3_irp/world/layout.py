@@ -48,19 +48,26 @@ class RewardWeights:
     with jerks the finite differences of accelerations over one policy step.
 
     Defaults: a car at the desired speed in the centre of its lane earns ``no_collision`` = 0.5 per
-    0.1 s step; standing still costs ``v * v_des`` ~ 0.56, so stopping is worse than driving
-    (reward < 0); one metre off the lane centre costs 0.1, a comfortable 1 m/s^2 costs 0.02 and a
+    0.1 s step; standing still costs ``v * v_des`` ~ 0.56 (a stopped car earns 0.16 per step, the
+    saturation below); one metre off the lane centre costs 0.1, a comfortable 1 m/s^2 costs 0.02 and a
     harsh 10 m/s^3 jerk 0.02, so comfort shapes but never dominates safety. A collision
     (or leaving the road) pays -5 and ends the episode, losing the ~+0.5/step stream as well.
 
-    ``penalty_floor`` (ours, not in the paper) saturates the sum of the six penalty terms from below:
-    ``R = max(penalties, penalty_floor) + bonus``. The paper's reward is unbounded below, because a far
-    goal reached quickly plans arbitrarily large accelerations and jerks; the car itself is limited to
-    +-5 m/s^2. A step the car can drive costs at most ~2 (5 m/s^2 and 100 m/s^3 on both axes: 0.6;
-    8 m off the lane centre: 0.8; standing at v_des = 14 m/s: 0.56), so the default floor of -3 only
-    caps plans the car cannot follow. It bounds every return below (``sb3_irp.irp.irp.min_return``),
-    which lets ``IRP`` clip the bootstrap value from below as well as from above. ``None``: the
-    paper's unbounded reward.
+    ``penalty_floor`` (ours, not in the paper): with a floor (the default), the reward is bounded and a
+    step on the road always pays more than 0: ``R = no_collision * exp(max(P, penalty_floor) /
+    no_collision)`` on the road (``P`` the sum of the six penalty terms; to first order ``no_collision +
+    P`` near ``P = 0``, strictly decreasing in every penalty), ``R = collision`` (or ``offroad``) on the
+    step that ends the episode. Every return that goes on is ``> 0`` while ending pays ``-5``: by
+    construction, leaving the road or crashing never scores above staying on it, for the env's returns
+    and for any target whose bootstrap is clipped below at :func:`sb3_irp.irp.irp.min_return` (both
+    outcomes pay ``-5`` by default; with unequal outcomes the better one can still score above a
+    continuation heading for the worse one). The paper's linear sum with a floor below
+    ``-no_collision`` makes a stream of floored steps (``-2.5`` per step, ``-250`` discounted) worse than
+    ending at ``-5``: near the road edge RP's targets then preferred plans that left the road. A hard
+    floor at ``-no_collision`` instead would pay 0 for every step of the first seconds of an episode
+    (spawned at 5-15 km/h the speed term alone is 0.4-0.5), so the action would get no immediate signal
+    there; the exponential keeps one. The floor (-3) only caps plans no car drives (a far goal reached
+    quickly plans arbitrary jerks). ``None``: the paper's unbounded reward, ``R = P + r_c`` on every step.
     """
 
     lat_acc: float = -0.02  # per m/s^2
@@ -72,7 +79,7 @@ class RewardWeights:
     no_collision: float = 0.5
     collision: float = -5.0
     offroad: float = -5.0
-    penalty_floor: float | None = -3.0  # per step; None: no floor (the paper's reward)
+    penalty_floor: float | None = -3.0  # per step; None: the paper's linear, unbounded reward
 
 
 @dataclass
@@ -80,8 +87,11 @@ class ActionRanges:
     """Map of the goal action ``[-1, 1]^4`` to ``(T, d_target, s_target, s_dot_target)``.
 
     * ``T`` in ``[t_min, t_max]`` s, linear.
-    * ``d_target`` in ``[-d_max, d_max]`` m of the target lane centre (+-1.25 lanes of 4 m: the
-      target lane and both neighbours are reachable).
+    * ``d_target`` in the drivable width of the road, at most ``d_max`` m from the target lane centre
+      (+-1.25 lanes of 4 m: the target lane and both neighbours are reachable where the road has
+      them): ``[max(-d_max, D_MIN + w/2 + edge_margin), min(d_max, D_MAX - w/2 - edge_margin)]`` with
+      ``w`` the ego's width, piecewise linear in ``a_d`` so that ``a_d = 0`` is the lane centre
+      (:func:`sb3_irp.world.planner.goal_range_d`).
     * ``s_dot_target`` in ``[0, v_max]`` m/s.
     * ``s_target = s + D + a_s*(ds_ratio*|D| + ds_margin)`` with ``D = T*(s_dot + s_dot_target)/2``
       the distance a constant-acceleration profile between the two speeds covers: the longitudinal
@@ -94,6 +104,7 @@ class ActionRanges:
     t_min: float = 1.0
     t_max: float = 5.0
     d_max: float = 5.0
+    edge_margin: float = 0.25  # m between the car's side and the road edge at the widest lateral goal
     v_max: float = 16.7
     ds_ratio: float = 0.5
     ds_margin: float = 1.0

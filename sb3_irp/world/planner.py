@@ -30,10 +30,13 @@ from sb3_irp.world.layout import (
     EGO_S,
     EGO_S_DDOT,
     EGO_S_DOT,
+    EGO_WIDTH,
     G_D,
     G_S,
     G_S_DOT,
     G_T,
+    ROAD_D_MAX,
+    ROAD_D_MIN,
     WorldSpec,
 )
 
@@ -126,30 +129,55 @@ def advance(ego: Array, p: Plan, tau: Array) -> Array:
     )
 
 
-def goal_from_action(action: Array, ego: Array, spec: WorldSpec) -> Array:
+def goal_range_d(ego: Array, road: Array, spec: WorldSpec) -> tuple[Array, Array]:
+    """``(d_lo, d_hi)`` ``[...]`` (m): the lateral goals an action can reach, the drivable width of the road.
+
+    ``d_lo = max(-d_max, D_MIN + w/2 + edge_margin)``, ``d_hi = min(d_max, D_MAX - w/2 - edge_margin)``
+    with ``w`` the ego's width: a goal keeps the whole car on the road, and never reaches further than
+    ``d_max`` from the target lane's centre. A fixed ``+-d_max`` around the lane centre let one in-range
+    goal of an outer lane plan the car's centre beyond the edge (``docs/algorithm.md``, "Goal range").
+    """
+    xp = namespace(ego, road)
+    r = spec.actions
+    half = 0.5 * ego[..., EGO_WIDTH] + r.edge_margin
+    d_lo = xp.maximum(road[..., ROAD_D_MIN] + half, xp.full_like(half, -r.d_max))
+    d_hi = xp.minimum(road[..., ROAD_D_MAX] - half, xp.full_like(half, r.d_max))
+    # a road narrower than the car still maps a_d = 0 to the lane centre
+    zero = xp.zeros_like(half)
+    return xp.minimum(d_lo, zero), xp.maximum(d_hi, zero)
+
+
+def goal_from_action(action: Array, ego: Array, road: Array, spec: WorldSpec) -> Array:
     """Map ``action in [-1, 1]^4`` to the absolute goal ``(T, d_target, s_target, s_dot_target)``.
 
-    See :class:`sb3_irp.world.layout.ActionRanges` for the ranges and why ``s_target`` is an offset
-    around the constant-acceleration distance. Actions are clipped to ``[-1, 1]``.
+    ``ego [..., 9]`` is the planning start state, ``road [..., 6]`` the road vector. ``d_target`` is
+    piecewise linear in ``a_d``: ``a_d = 0`` is the target lane's centre, ``a_d = -1 / +1`` the ends of
+    :func:`goal_range_d`, the drivable width. See :class:`sb3_irp.world.layout.ActionRanges` for the other
+    ranges and why ``s_target`` is an offset around the constant-acceleration distance. Actions are
+    clipped to ``[-1, 1]``.
     """
-    xp = namespace(action, ego)
+    xp = namespace(action, ego, road)
     r = spec.actions
     a = xp.clip(action, -1.0, 1.0)
     T = r.t_min + 0.5 * (a[..., 0] + 1.0) * (r.t_max - r.t_min)
-    d = a[..., 1] * r.d_max
+    d_lo, d_hi = goal_range_d(ego, road, spec)
+    ad = a[..., 1]
+    d = xp.where(ad >= 0, ad * d_hi, -ad * d_lo)
     v = 0.5 * (a[..., 3] + 1.0) * r.v_max
     dist = T * 0.5 * (ego[..., EGO_S_DOT] + v)
     s = ego[..., EGO_S] + dist + a[..., 2] * (r.ds_ratio * xp.abs(dist) + r.ds_margin)
     return stack_fields([T, d, s, v], xp)
 
 
-def action_from_goal(goal: Array, ego: Array, spec: WorldSpec) -> Array:
+def action_from_goal(goal: Array, ego: Array, road: Array, spec: WorldSpec) -> Array:
     """Inverse of :func:`goal_from_action` (not clipped: out-of-range goals give ``|a| > 1``)."""
-    xp = namespace(goal, ego)
+    xp = namespace(goal, ego, road)
     r = spec.actions
     T, d, s, v = (goal[..., i] for i in (G_T, G_D, G_S, G_S_DOT))
     a0 = 2.0 * (T - r.t_min) / (r.t_max - r.t_min) - 1.0
-    a1 = d / r.d_max
+    d_lo, d_hi = goal_range_d(ego, road, spec)
+    tiny = xp.full_like(d_hi, 1e-9)
+    a1 = xp.where(d >= 0, d / xp.maximum(d_hi, tiny), d / xp.maximum(-d_lo, tiny))
     a3 = 2.0 * v / r.v_max - 1.0
     dist = T * 0.5 * (ego[..., EGO_S_DOT] + v)
     a2 = (s - ego[..., EGO_S] - dist) / (r.ds_ratio * xp.abs(dist) + r.ds_margin)

@@ -5,14 +5,20 @@ For consecutive world states (ego ``e -> e'`` one policy step ``dt`` apart, othe
     P = w_lat_acc |d_ddot'| + w_lat_jerk |d_ddot' - d_ddot| / dt
       + w_long_acc |s_ddot'| + w_long_jerk |s_ddot' - s_ddot| / dt
       + w_d |d'| + w_v |s_dot' - v_des|
-    R = max(P, penalty_floor) + r_c
+    R = no_collision * exp(max(P, penalty_floor) / no_collision)    while the episode goes on,
+    R = collision  (or offroad)                                     on the step that ends it,
 
-with ``r_c = collision`` if the ego box overlaps any present participant at ``s'``, else ``offroad``
-if the ego centre left ``[D_MIN, D_MAX]``, else ``no_collision``. Weights (negative penalties) live
-in :class:`~sb3_irp.world.layout.RewardWeights`; ``penalty_floor`` (ours; ``None`` drops it) bounds the
-penalties of plans the car cannot drive, hence every return, from below. The speed term uses the longitudinal (progress)
-speed ``s_dot``. The env calls this on the true world (batch of one); the learner on predicted
-worlds (batch x horizon), with Minkowski-inflated boxes under uncertainty propagation.
+``collision`` if the ego box overlaps any present participant at ``s'``, else ``offroad`` if the ego
+centre left ``[D_MIN, D_MAX]``. Weights (negative penalties) live in
+:class:`~sb3_irp.world.layout.RewardWeights`. Every step on the road pays ``R in (0, no_collision]``
+(near ``P = 0`` it is ``no_collision + P`` to first order, and it keeps decreasing with every penalty),
+and every terminal step pays ``collision`` or ``offroad`` (``-5``), so by construction no way of ending
+an episode scores above going on: a learner can never prefer leaving the road or crashing to staying
+(``docs/algorithm.md``, "Reward bounds"). ``penalty_floor = None`` is the paper's reward,
+``R = P + r_c`` on every step (unbounded below).
+The speed term uses the longitudinal (progress) speed ``s_dot``. The env calls this on the true world
+(batch of one); the learner on predicted worlds (batch x horizon), with Minkowski-inflated boxes under
+uncertainty propagation.
 """
 
 from __future__ import annotations
@@ -51,13 +57,10 @@ def reward(
         + w.d * xp.abs(ego_next[..., EGO_D])
         + w.v * xp.abs(ego_next[..., EGO_S_DOT] - road[..., ROAD_V_DES])
     )
-    if w.penalty_floor is not None:
-        r = xp.maximum(r, xp.full_like(r, w.penalty_floor))
     collided = ego_collides(ego_next, others_next, mask)
     offroad = is_offroad(ego_next, road)
-    bonus = xp.where(
-        collided,
-        xp.full_like(r, w.collision),
-        xp.where(offroad, xp.full_like(r, w.offroad), xp.full_like(r, w.no_collision)),
-    )
-    return r + bonus, collided, offroad
+    end = xp.where(collided, xp.full_like(r, w.collision), xp.full_like(r, w.offroad))
+    if w.penalty_floor is None:  # the paper's reward
+        return r + xp.where(collided | offroad, end, xp.full_like(r, w.no_collision)), collided, offroad
+    going_on = w.no_collision * xp.exp(xp.maximum(r, xp.full_like(r, w.penalty_floor)) / w.no_collision)
+    return xp.where(collided | offroad, end, going_on), collided, offroad
