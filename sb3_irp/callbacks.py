@@ -14,6 +14,7 @@ an env without ``avg_reward_per_step`` gets return / length from the ``Monitor``
 
 from __future__ import annotations
 
+import glob
 import json
 import os
 from collections import deque
@@ -22,6 +23,10 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
+
+from sb3_irp.common.io import atomic_write
 
 #: name of the file written next to the TensorBoard events: which algorithm, env and seed the run is
 RUN_INFO_FILE = "sb3_irp_run.json"
@@ -51,13 +56,33 @@ def _tensorboard_dir(logger: Any) -> str | None:
     return None
 
 
+#: the run folder rl_zoo3 created for the current training (set by :mod:`sb3_irp.zoo.experiment`)
+ZOO_RUN_DIR: str | None = None
+
+
 def _monitor_dir(vec_env: Any) -> str | None:
-    """rl_zoo3's run folder (``<log-folder>/<algo>/<env>_<n>``): where the training env's Monitor writes."""
-    try:
-        writer = vec_env.get_attr("results_writer")[0]
-        return os.path.dirname(os.path.abspath(writer.file_handler.name))
-    except Exception:
+    """rl_zoo3's run folder (``<log-folder>/<algo>/<env>_<n>``): where the training env's Monitor writes.
+
+    Read in-process from the ``Monitor`` of a ``DummyVecEnv``; the envs of a ``SubprocVecEnv`` live in
+    worker processes whose ``Monitor.results_writer`` (an open file) cannot be sent back (asking for it
+    kills the worker), so there the folder rl_zoo3 created (:data:`ZOO_RUN_DIR`) is used when it holds the
+    workers' ``*.monitor.csv``.
+    """
+    venv = vec_env
+    while isinstance(venv, VecEnvWrapper):
+        venv = venv.venv
+    if isinstance(venv, DummyVecEnv):
+        env = venv.envs[0] if venv.envs else None
+        while env is not None:
+            if isinstance(env, Monitor):
+                writer = getattr(env, "results_writer", None)
+                handler = getattr(writer, "file_handler", None)
+                return os.path.dirname(os.path.abspath(handler.name)) if handler is not None else None
+            env = getattr(env, "env", None)
         return None
+    if ZOO_RUN_DIR is not None and glob.glob(os.path.join(ZOO_RUN_DIR, "*.monitor.csv")):
+        return ZOO_RUN_DIR
+    return None
 
 
 class EpisodeMetricsCallback(BaseCallback):
@@ -93,7 +118,7 @@ class EpisodeMetricsCallback(BaseCallback):
                 "run_dir": _monitor_dir(self.training_env),
             }
             os.makedirs(tb_dir, exist_ok=True)
-            with open(os.path.join(tb_dir, RUN_INFO_FILE), "w") as f:
+            with atomic_write(os.path.join(tb_dir, RUN_INFO_FILE), "w") as f:
                 json.dump(info, f, indent=2)
 
     def _on_step(self) -> bool:

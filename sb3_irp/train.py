@@ -31,7 +31,9 @@ from sb3_irp.zoo.cli import (
     apply_fixed_env_config,
     check_algo,
     check_env,
+    check_hyperparam_values,
     check_hyperparams,
+    check_n_timesteps,
     dict_flag,
     has_flag,
     load_yaml_section,
@@ -59,6 +61,7 @@ _FLAGS = {
     "--env-kwargs": {"nargs": "+", "default": None},
     "--eval-env-kwargs": {"nargs": "+", "default": None},
     "--gym-packages": {"nargs": "+", "default": []},
+    "-n --n-timesteps": {"type": int, "default": None},
 }
 
 
@@ -92,6 +95,9 @@ def prepare_argv(argv: Sequence[str]) -> list[str]:
         check_hyperparams(cls, args.algo, section, f"{conf} [{args.env}]")
     check_hyperparams(cls, args.algo, params, "-params")
     hyperparams = {**(section or {}), **params}
+    if ours:
+        check_hyperparam_values(section or {}, f"{conf} [{args.env}]")
+        check_hyperparam_values(hyperparams, "-params")
 
     yaml_env_kwargs = hyperparams.get("env_kwargs") or {}
     if not isinstance(yaml_env_kwargs, dict):
@@ -117,6 +123,12 @@ def prepare_argv(argv: Sequence[str]) -> list[str]:
         from sb3_irp.zoo.meta import check_model_file
 
         check_model_file(args.trained_agent, args.algo, args.env)
+    resumes_buffer = bool(args.trained_agent) and os.path.isfile(
+        os.path.join(os.path.dirname(args.trained_agent), "replay_buffer.pkl")
+    )
+    warning = check_n_timesteps(args.n_timesteps, hyperparams.get("learning_starts", 100))
+    if warning is not None and not resumes_buffer:  # a restored buffer counts against learning_starts
+        print(f"sb3_irp.train: warning: {warning}", file=sys.stderr)
     return argv + extra
 
 

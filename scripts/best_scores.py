@@ -2,7 +2,8 @@
 """The paper's Table 1 from TensorBoard logs: best average reward, collision rate, success rate per method/scenario.
 
 "Best" is taken over the training curve of each seed, per metric (max reward per time step, min collision
-rate, max success rate), then averaged over seeds; with two or more seeds the cell also gives a 95% bootstrap
+rate, max success rate), then averaged over seeds (runs of the same seed are one seed: their mean, with a
+warning); with two or more seeds the cell also gives a 95% bootstrap
 confidence interval of that mean across seeds (rliable's stratified bootstrap, percentile method; a plain
 numpy percentile bootstrap, the same computation for one task, when rliable cannot be imported). One seed:
 ``n=1``, no interval. The paper's Table 1 is printed beside ours.
@@ -26,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_irp.common.io import write_text
 from sb3_irp.zoo import ALGO_LABELS, SCENARIOS, ZOO_ALGOS
 from sb3_irp.zoo.tblogs import BEST, FAMILIES, METRICS, WINDOW_TAG, Run, group, load_runs, ordered, tag
 
@@ -118,6 +120,26 @@ def bootstrap_ci(values: list[float], reps: int, size: float, seed: int = 0) -> 
         return float(np.quantile(means, alpha)), float(np.quantile(means, 1.0 - alpha))
 
 
+def runs_by_seed(members: list[Run], what: str) -> dict[Any, list[Run]]:
+    """The runs of one cell grouped by seed (one seed is one sample of the interval, however many runs it has).
+
+    Two runs of the same seed (e.g. a run and its resume, or a repeated command) are averaged into one value
+    for that seed, with a warning naming them; a run of unknown seed counts as its own seed.
+    """
+    groups: dict[Any, list[Run]] = {}
+    for i, run in enumerate(members):
+        key = run.seed if run.seed is not None else ("unknown", i)
+        groups.setdefault(key, []).append(run)
+    for key, seed_runs in groups.items():
+        if len(seed_runs) > 1:
+            warnings.warn(
+                f"{what}: {len(seed_runs)} runs of seed {key} ({', '.join(str(r.path) for r in seed_runs)}) count as "
+                "one seed (their mean); keep resumed or repeated runs in another log folder",
+                stacklevel=2,
+            )
+    return groups
+
+
 def compute(runs: list[Run], family: str, min_episodes: int | None, reps: int, size: float) -> list[dict[str, Any]]:
     groups = group(runs)
     rows = []
@@ -127,22 +149,28 @@ def compute(runs: list[Run], family: str, min_episodes: int | None, reps: int, s
         for algo in ordered(algos, ZOO_ALGOS):
             # a run that never logged a metric (e.g. stopped before its first episode ended) is not a seed
             members = [r for r in groups.get((env, algo), []) if any(r.series(tag(family, m))[1].size for m in METRICS)]
+            by_seed = runs_by_seed(members, f"{algo} on {env}")
             per_seed: dict[str, list[float]] = {m: [] for m in METRICS}
             fallback = []
-            for run in members:
-                threshold = min_episodes if min_episodes is not None else (run.window or 100)
-                best, fell_back = best_of_run(run, family, threshold)
-                fallback.append(fell_back)
+            for seed_runs in by_seed.values():
+                bests = []
+                for run in seed_runs:
+                    threshold = min_episodes if min_episodes is not None else (run.window or 100)
+                    best, fell_back = best_of_run(run, family, threshold)
+                    fallback.append(fell_back)
+                    bests.append(best)
                 for metric in METRICS:
-                    if best[metric] is not None:
-                        per_seed[metric].append(best[metric])
+                    values = [b[metric] for b in bests if b[metric] is not None]
+                    if values:  # duplicate runs of one seed: their mean is that seed's value
+                        per_seed[metric].append(float(np.mean(values)))
             paper = PAPER_TABLE_1.get(env, {}).get(algo)
             rows.append(
                 {
                     "env": env,
                     "algo": algo,
-                    "n": len(members),
-                    "seeds": [r.seed for r in members],
+                    "n": len(by_seed),
+                    "seeds": [seed_runs[0].seed for seed_runs in by_seed.values()],
+                    "duplicate_seeds": sorted(str(seed_runs[0].seed) for seed_runs in by_seed.values() if len(seed_runs) > 1),
                     "runs": [str(r.path) for r in members],
                     "per_seed": per_seed,
                     "mean": {m: (float(np.mean(v)) if v else None) for m, v in per_seed.items()},
@@ -238,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text, end="")
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.output).write_text(text)
+        write_text(args.output, text)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         payload = {
@@ -247,7 +275,7 @@ def main(argv: list[str] | None = None) -> int:
             "ci_method": _CI_METHOD.get("method"),
             "rows": rows,
         }
-        Path(args.json).write_text(json.dumps(payload, indent=2))
+        write_text(args.json, json.dumps(payload, indent=2))
     return 0
 
 

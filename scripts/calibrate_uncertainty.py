@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from sb3_irp.common.io import write_text
 from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
 from sb3_irp.world.layout import (
     EGO_WIDTH,
@@ -303,8 +304,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     print(f"{env_id}, {args.episodes} episodes from seed {args.seed}, k_sigma {spec.uncertainty.k_sigma}")
     print_table(summary)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+        write_text(args.json, json.dumps(out, indent=2))
     return out
 
 

@@ -32,6 +32,8 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from sb3_irp.common.io import write_text
+
 CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip")
 RATES = ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "off_lane_at_goal_rate")
 
@@ -181,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     def save() -> None:
         output.parent.mkdir(parents=True, exist_ok=True)
         data = {"episodes": args.episodes, "seed": args.seed, "deterministic": True, "runs": runs}
-        output.write_text(json.dumps(data, indent=2))
+        write_text(output, json.dumps(data, indent=2))
 
     for label, steps, path in tqdm(todo, desc="checkpoints", unit="ckpt", disable=args.no_progress):
         runs[label][str(steps)] = evaluate_checkpoint(path, args.episodes, args.seed)

@@ -30,6 +30,7 @@ import numpy as np
 import torch as th
 from tqdm import tqdm
 
+from sb3_irp.common.io import write_text
 from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBufferSamples
 from sb3_irp.irp.targets import TargetBuilder, horizon_steps_from_seconds
@@ -143,8 +144,7 @@ def main(argv: list[str] | None = None) -> dict:
     out.update(compare(model, spec, episodes, args.horizon, bool(spec.inflate_observation)))
     print(json.dumps(out, indent=2))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(out, f, indent=2)
+        write_text(args.json, json.dumps(out, indent=2))
     return out
 
 

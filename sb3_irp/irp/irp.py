@@ -22,6 +22,9 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from stable_baselines3.td3.policies import TD3Policy
 from torch.nn import functional as F
 
+from sb3_irp.common import saving
+from sb3_irp.common.errors import InputError
+from sb3_irp.common.validation import check_off_policy_args, check_seconds
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer
 from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, horizon_steps_from_seconds
 from sb3_irp.world import features, inflate_world
@@ -145,6 +148,21 @@ class IRP(DDPG):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
+        # one-line errors naming the bad argument, before SB3 builds anything (SB3 accepts some silently)
+        check_off_policy_args(
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            gradient_steps=gradient_steps,
+        )
+        check_seconds("horizon", horizon)
+        if replan_period is not None:
+            check_seconds("replan_period", replan_period)
+        if prediction not in PREDICTIONS:
+            raise InputError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
         super().__init__(
             policy=policy,
             env=env,
@@ -318,6 +336,48 @@ class IRP(DDPG):
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_world_spec", "_target_builder"]
+
+    # ------------------------------------------------------------------ save / load
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """SB3's ``save``, written to a temporary file and renamed onto ``<path>.zip`` when complete."""
+        saving.save_model(super().save, path, exclude=exclude, include=include)
+
+    @classmethod
+    def load(cls, path: Any, env: GymEnv | None = None, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
+        """SB3's ``load``, after checking that ``path`` is a complete IRP model (one-line :class:`InputError`
+        naming the file otherwise: a truncated zip, another algorithm's model)."""
+        if isinstance(path, (str, bytes)) or hasattr(path, "__fspath__"):
+            data = saving.read_model_data(path)
+            if "prediction" not in data or "world_spec_dict" not in data:
+                algo = (data.get("zoo_meta") or {}).get("algo") if isinstance(data.get("zoo_meta"), dict) else None
+                kind = f"a {algo!r} model" if algo else "a model of another algorithm"
+                raise InputError(
+                    f"{path} is {kind}, not an IRP model (it has no IRP settings: prediction, world_spec_dict); "
+                    "load it with its own class, e.g. stable_baselines3.DDPG.load"
+                )
+        return super().load(path, env, *args, **kwargs)
+
+    def save_replay_buffer(self, path: Any) -> None:
+        """The filled part of the buffer, crash-safe (:func:`sb3_irp.common.saving.save_replay_buffer`)."""
+        assert self.replay_buffer is not None, "The replay buffer is not defined"
+        saving.save_replay_buffer(self.replay_buffer, path)
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """Load a buffer written by :meth:`save_replay_buffer`; one-line :class:`InputError` when it is not a
+        ``WorldReplayBuffer`` of this model's world shapes (``truncate_last_traj`` is for SB3's HER only)."""
+        saving.load_replay_buffer(self, path)
+
+    def _check_replay_buffer(self, buffer: ReplayBuffer, where: str) -> None:
+        if not isinstance(buffer, WorldReplayBuffer):
+            raise InputError(f"{where} holds a {type(buffer).__name__}; IRP needs a WorldReplayBuffer saved by an IRP model")
+        if self._world_spec is not None:
+            want = (self._world_spec.max_others, self._world_spec.prediction_steps)
+            got = (buffer.max_others, buffer.prediction_steps)
+            if None not in got and got != want:
+                raise InputError(
+                    f"{where}: the buffer stores K={got[0]} others over H={got[1]} steps, "
+                    f"the model's env K={want[0]}, H={want[1]}"
+                )
 
     # ------------------------------------------------------------------ world bookkeeping
     def _world_from_infos(self, infos: list[dict[str, Any]], where: str) -> dict[str, np.ndarray]:

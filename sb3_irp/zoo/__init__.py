@@ -31,7 +31,8 @@ CONFIG_DIR_ENV = "SB3_IRP_ZOO_CONFIGS"
 class ZooError(Exception):
     """Bad user input (unknown algorithm/env, wrong hyperparameter, mismatching model file).
 
-    The command-line wrappers print it as one line and exit with status 2.
+    The command-line wrappers print it (and :class:`sb3_irp.common.InputError`) as one line and exit with
+    status 2.
     """
 
 
@@ -85,6 +86,10 @@ def register(require_envs: bool = False) -> None:
     from sb3_irp.zoo.noise import patch_action_noise
 
     patch_action_noise()
+    # one-line set-up errors without an empty run folder; a resume counts its restored buffer (sb3_irp.zoo.experiment)
+    from sb3_irp.zoo.experiment import patch_experiment_manager
+
+    patch_experiment_manager()
     # -optimize: all five are DDPG underneath; sample their common hyperparameters with rl_zoo3's DDPG sampler
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 

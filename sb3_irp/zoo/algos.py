@@ -22,6 +22,8 @@ from typing import Any, ClassVar
 
 from stable_baselines3 import DDPG
 
+from sb3_irp.common import saving
+from sb3_irp.common.validation import check_off_policy_args
 from sb3_irp.zoo import SCENARIOS, ZooError
 from sb3_irp.zoo.meta import check_model_file
 
@@ -67,6 +69,8 @@ class ZooAlgorithm:
             if key in kwargs and kwargs[key] != value:
                 raise ZooError(f"--algo {self.zoo_name} fixes {key}={value!r}, got {key}={kwargs[key]!r}")
             kwargs[key] = value
+        checked = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "gradient_steps")
+        check_off_policy_args(**{k: kwargs[k] for k in checked if k in kwargs})
         # check the env before the algorithm does (IRP refuses a wrong action space with a long ValueError)
         meta = self._check_env(env) if env is not None and hasattr(env, "get_attr") else None
         super().__init__(policy, env, *args, **kwargs)  # type: ignore[call-arg]
@@ -98,6 +102,19 @@ class ZooAlgorithm:
         if len(args) < 4:
             kwargs.setdefault("tb_log_name", self.zoo_name)
         return super().learn(*args, **kwargs)  # type: ignore[misc]
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """SB3's ``save`` into a temporary file, renamed onto ``<path>.zip`` when complete."""
+        saving.save_model(super().save, path, exclude=exclude, include=include)  # type: ignore[misc]
+
+    def save_replay_buffer(self, path: Any) -> None:
+        """The filled rows of the buffer only, crash-safe (:mod:`sb3_irp.common.saving`)."""
+        assert self.replay_buffer is not None, "The replay buffer is not defined"  # type: ignore[attr-defined]
+        saving.save_replay_buffer(self.replay_buffer, path)  # type: ignore[attr-defined]
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """A buffer of :meth:`save_replay_buffer` (or SB3's plain pickle), checked against this model."""
+        saving.load_replay_buffer(self, path)
 
     @classmethod
     def load(cls, path: Any, env: Any = None, *args: Any, **kwargs: Any) -> Any:

@@ -14,6 +14,8 @@ from typing import Any
 
 import yaml
 
+from sb3_irp.common.errors import InputError
+from sb3_irp.common.validation import check_off_policy_args
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError
 
 #: hyperparameter keys rl_zoo3 consumes itself (ExperimentManager) before calling the algorithm's constructor
@@ -38,12 +40,14 @@ ZOO_KEYS = frozenset(
 
 @contextlib.contextmanager
 def one_line_errors(prog: str) -> Iterator[None]:
-    """Turn :class:`ZooError` into ``<prog>: error: <message>`` on stderr and exit status 2."""
+    """Turn :class:`ZooError` and :class:`~sb3_irp.common.InputError` into ``<prog>: error: <message>`` (one line)
+    on stderr and exit status 2."""
     try:
         yield
-    except ZooError as exc:
+    except (ZooError, InputError) as exc:
         sys.stdout.flush()
-        print(f"{prog}: error: {exc}", file=sys.stderr)
+        lines = str(exc).strip().splitlines() or [type(exc).__name__]
+        print(f"{prog}: error: {lines[0]}", file=sys.stderr)
         raise SystemExit(2) from None
 
 
@@ -162,6 +166,43 @@ def check_hyperparams(cls: type, algo: str, hyperparams: dict[str, Any], source:
     for key, value in (getattr(cls, "fixed_kwargs", None) or {}).items():
         if key in hyperparams and hyperparams[key] != value:
             raise ZooError(f"{source}: --algo {algo} fixes {key}={value!r}, got {key}={hyperparams[key]!r}")
+
+
+def check_hyperparam_values(hyperparams: dict[str, Any], source: str) -> None:
+    """Values of the off-policy hyperparameters (``-params batch_size:-5``, ``learning_rate:'fast'``, a buffer
+    smaller than a batch): :class:`ZooError` naming the key, before rl_zoo3 creates the run folder.
+
+    A string ``learning_rate`` must be rl_zoo3's linear schedule ``lin_<initial value>``.
+    """
+    values = {k: hyperparams[k] for k in ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
+                                           "gradient_steps") if k in hyperparams}  # fmt: skip
+    lr = values.get("learning_rate")
+    if isinstance(lr, str):
+        kind, _, initial = lr.partition("_")
+        try:
+            values["learning_rate"] = float(initial) if kind == "lin" else lr
+        except ValueError:
+            pass
+    try:
+        check_off_policy_args(**values)
+    except InputError as exc:
+        hint = " (or rl_zoo3's linear schedule 'lin_<value>')" if "learning_rate" in str(exc) else ""
+        raise ZooError(f"{source}: {exc}{hint}") from None
+
+
+def check_n_timesteps(n: int | None, learning_starts: Any) -> str | None:
+    """``-n`` must be positive (rl_zoo3 reads 0 and negatives as "use the YAML's n_timesteps"); returns a
+    warning when ``-n`` is at most ``learning_starts`` (SB3 updates only once ``num_timesteps > learning_starts``)."""
+    if n is None or n == -1:
+        return None  # not given: the YAML's n_timesteps
+    if n <= 0:
+        raise ZooError(f"-n/--n-timesteps must be a positive number of environment steps, got {n}")
+    if isinstance(learning_starts, int) and n <= learning_starts:
+        return (
+            f"-n {n} is not above learning_starts={learning_starts}: the run takes random actions and makes no "
+            "gradient update (lower it with -params learning_starts:N)"
+        )
+    return None
 
 
 def merge_env_kwargs(base: dict[str, Any] | None, override: dict[str, Any] | None) -> dict[str, Any]:

@@ -6,9 +6,7 @@ file) and rl_zoo3's run layout (``<run>/<env>/args.yml`` next to ``<run>/<env>.z
 
 from __future__ import annotations
 
-import json
 import os
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -26,14 +24,12 @@ def _zip_path(path: str | os.PathLike) -> Path:
 
 def read_zip_meta(path: str | os.PathLike) -> dict[str, Any] | None:
     """``zoo_meta`` stored in a saved model, None when the file has none (e.g. a plain SB3 model)."""
+    from sb3_irp.common.saving import read_model_data
+
     p = _zip_path(path)
     if not p.is_file():
         raise ZooError(f"model file not found: {p}")
-    try:
-        with zipfile.ZipFile(p) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError) as exc:
-        raise ZooError(f"{p} is not a saved Stable-Baselines3 model ({exc})") from exc
+    data = read_model_data(p)  # InputError naming the file when truncated, corrupt or not a model
     meta = data.get("zoo_meta")
     return meta if isinstance(meta, dict) else None
 

@@ -1,0 +1,195 @@
+"""Saving and loading models and replay buffers: crash-safe writes, compact buffers, one-line errors.
+
+* :func:`save_model`: SB3's ``save`` into a temporary file, renamed onto ``<path>.zip`` when complete.
+* :func:`read_model_data`: the ``data`` record of a saved model after an integrity check of the zip
+  (every member's CRC); a truncated, corrupt or foreign file is an :class:`InputError` naming it.
+* :func:`save_replay_buffer` / :func:`load_replay_buffer`: the buffer's filled rows only. A buffer of
+  capacity ``N`` holding ``n`` transitions per env costs ``n / N`` of the full arrays on disk; on load the
+  arrays get their full capacity again with ``np.zeros`` (pages the OS maps on first touch) and only the
+  ``n`` filled rows are copied in, so the unused capacity is not resident until training writes it.
+  Plain pickles of a whole SB3 ``ReplayBuffer`` (``model.save_replay_buffer`` of stock SB3) still load.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import zipfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from sb3_irp.common.errors import InputError
+from sb3_irp.common.io import atomic_write, load_pickle, save_pickle
+
+#: ``format`` tag of a compact replay-buffer file
+BUFFER_FORMAT = "sb3_irp.replay_buffer"
+BUFFER_FORMAT_VERSION = 1
+
+
+def _is_path(path: Any) -> bool:
+    return isinstance(path, (str, bytes)) or hasattr(path, "__fspath__")
+
+
+def model_zip_path(path: str | os.PathLike) -> Path:
+    """The file SB3's ``save(path)`` writes: ``path`` with ``.zip`` appended when it has no suffix."""
+    p = Path(os.fsdecode(path))
+    return p if p.suffix else Path(f"{p}.zip")
+
+
+def save_model(save: Callable[..., None], path: Any, *args: Any, **kwargs: Any) -> None:
+    """Call SB3's ``save`` (``save(file, *args, **kwargs)``) on a temporary file, renamed onto the zip when done.
+
+    A file object ``path`` is handed to ``save`` as it is.
+    """
+    if not _is_path(path):
+        save(path, *args, **kwargs)
+        return
+    final = model_zip_path(path)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(final, "wb") as f:
+        save(f, *args, **kwargs)
+
+
+def read_model_data(path: str | os.PathLike) -> dict[str, Any]:
+    """The JSON ``data`` record of a saved SB3 model at ``path`` (``.zip`` appended as SB3 does on load).
+
+    Raises :class:`InputError` naming the file when it is missing, truncated (a cut zip has no central
+    directory), corrupt (a member fails its CRC) or no SB3 model (no ``data`` member).
+    """
+    p = Path(os.fsdecode(path))
+    if not p.is_file() and p.suffix != ".zip" and Path(f"{p}.zip").is_file():
+        p = Path(f"{p}.zip")
+    if not p.is_file():
+        raise InputError(f"model file not found: {p}")
+    try:
+        with zipfile.ZipFile(p) as archive:
+            bad = archive.testzip()
+            if bad is not None:
+                raise InputError(f"{p} is corrupt (member {bad!r} fails its CRC check): save the model again")
+            raw = archive.read("data")
+    except zipfile.BadZipFile as exc:
+        raise InputError(f"{p} is truncated or not a saved model ({exc})") from None
+    except KeyError:
+        raise InputError(f"{p} is a zip file but not a saved Stable-Baselines3 model (no 'data' member)") from None
+    except (OSError, EOFError) as exc:
+        raise InputError(f"{p} cannot be read as a saved model ({type(exc).__name__}: {exc})") from None
+    try:
+        data = json.loads(raw)
+    except ValueError as exc:
+        raise InputError(f"{p} has a corrupt 'data' record ({exc})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{p} has a corrupt 'data' record (not a mapping)")
+    return data
+
+
+# --------------------------------------------------------------------------------------------- replay buffers
+def _filled_rows(buffer: ReplayBuffer) -> int:
+    return int(buffer.buffer_size if buffer.full else buffer.pos)
+
+
+def _capacity_arrays(buffer: ReplayBuffer) -> list[str]:
+    """Names of the buffer's per-row arrays (leading dimension ``buffer_size``) present in its ``__dict__``."""
+    return [
+        name
+        for name, value in vars(buffer).items()
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == buffer.buffer_size
+    ]
+
+
+def save_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike | io.BufferedIOBase) -> None:
+    """Write the filled rows of ``buffer`` (and its bookkeeping) to ``path``, crash-safe.
+
+    The file holds ``{"format", "version", "class", "state", "rows", "trimmed"}``: ``state`` is the buffer's
+    ``__dict__`` with each per-row array cut to its first ``rows`` rows (all of them once the buffer is full).
+    """
+    rows = _filled_rows(buffer)
+    trimmed = _capacity_arrays(buffer)
+    state = dict(vars(buffer))
+    for name in trimmed:
+        state[name] = state[name][:rows]  # a view: pickle writes only these rows
+    record = {
+        "format": BUFFER_FORMAT,
+        "version": BUFFER_FORMAT_VERSION,
+        "class": type(buffer),
+        "state": state,
+        "rows": rows,
+        "trimmed": trimmed,
+    }
+    if _is_path(path):
+        save_pickle(path, record)
+    else:
+        import pickle
+
+        pickle.dump(record, path, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _restore(record: dict[str, Any], where: str) -> ReplayBuffer:
+    if record.get("version") != BUFFER_FORMAT_VERSION:
+        raise InputError(f"{where}: replay buffer format version {record.get('version')!r} is not supported")
+    cls, state, rows = record["class"], dict(record["state"]), int(record["rows"])
+    if not (isinstance(cls, type) and issubclass(cls, ReplayBuffer)):
+        raise InputError(f"{where} holds a {cls!r}, not a replay buffer")
+    capacity = int(state["buffer_size"])
+    for name in record["trimmed"]:
+        part = np.asarray(state[name])
+        if part.shape[0] != rows:
+            raise InputError(f"{where} is corrupt: array {name!r} has {part.shape[0]} rows, expected {rows}")
+        full = np.zeros((capacity, *part.shape[1:]), dtype=part.dtype)  # not resident until written
+        full[:rows] = part
+        state[name] = full
+    buffer = cls.__new__(cls)
+    buffer.__dict__.update(state)
+    return buffer
+
+
+def read_replay_buffer(path: str | os.PathLike | io.BufferedIOBase) -> ReplayBuffer:
+    """The buffer stored at ``path`` (compact file or a plain pickled SB3 buffer); one-line errors."""
+    where = os.fsdecode(path) if _is_path(path) else "replay buffer file"
+    if _is_path(path):
+        obj = load_pickle(path, "replay buffer file")
+    else:
+        import pickle
+
+        obj = pickle.load(path)
+    if isinstance(obj, dict) and obj.get("format") == BUFFER_FORMAT:
+        return _restore(obj, where)
+    if isinstance(obj, ReplayBuffer):
+        return obj
+    raise InputError(f"{where} holds a {type(obj).__name__}, not a replay buffer")
+
+
+def load_replay_buffer(model: Any, path: str | os.PathLike | io.BufferedIOBase) -> ReplayBuffer:
+    """Read the buffer at ``path``, check that it fits ``model`` and make it the model's replay buffer.
+
+    Checks: the class is the model's ``replay_buffer_class`` (or a subclass; e.g. IRP needs a
+    ``WorldReplayBuffer``, which a plain DDPG buffer is not), the observation and action shapes match, and
+    the model's own ``_check_replay_buffer(buffer, where)`` when it has one (IRP: the world shapes).
+    """
+    where = os.fsdecode(path) if _is_path(path) else "replay buffer file"
+    buffer = read_replay_buffer(path)
+    expected = getattr(model, "replay_buffer_class", None) or ReplayBuffer
+    if not isinstance(buffer, expected):
+        raise InputError(
+            f"{where} holds a {type(buffer).__name__}, but {type(model).__name__} needs a {expected.__name__} "
+            "(the buffer was saved by another algorithm)"
+        )
+    for name, space in (("observation", model.observation_space), ("action", model.action_space)):
+        saved = getattr(buffer, f"{name}_space", None)
+        if saved is not None and space is not None and tuple(saved.shape) != tuple(space.shape):
+            raise InputError(
+                f"{where}: the buffer's {name} shape {tuple(saved.shape)} is not the model's {tuple(space.shape)}"
+            )
+    check = getattr(model, "_check_replay_buffer", None)
+    if check is not None:
+        check(buffer, where)
+    if not hasattr(buffer, "handle_timeout_termination"):  # SB3 < 2.1 buffers, as SB3 does
+        buffer.handle_timeout_termination = False
+        buffer.timeouts = np.zeros_like(buffer.dones)
+    buffer.device = model.device
+    model.replay_buffer = buffer
+    return buffer
