@@ -618,7 +618,10 @@ class IRPEnv(AbstractEnv):
                 raise ValueError(f"action must have shape {shape}, got {a.shape}")
             a = a.reshape(shape)
         if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite (no NaN/inf), got action={a.tolist()}")
+            raise ValueError(
+                f"action must be finite (no NaN/inf), got action={a.tolist()}; from a policy under training this "
+                "means the policy produced NaN (its weights diverged): lower the learning rate"
+            )
         return np.clip(a, -1.0, 1.0)
 
     @property

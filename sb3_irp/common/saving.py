@@ -75,7 +75,8 @@ def read_model_data(path: str | os.PathLike) -> dict[str, Any]:
     except zipfile.BadZipFile as exc:
         raise InputError(f"{p} is truncated or not a saved model ({exc})") from None
     except KeyError:
-        raise InputError(f"{p} is a zip file but not a saved Stable-Baselines3 model (no 'data' member)") from None
+        # a cut SB3 zip can still open: its last bytes may be the end of a nested zip (torch's .pth members are zips)
+        raise InputError(f"{p} is truncated or not a saved Stable-Baselines3 model (no 'data' member)") from None
     except (OSError, EOFError) as exc:
         raise InputError(f"{p} cannot be read as a saved model ({type(exc).__name__}: {exc})") from None
     try:
@@ -184,6 +185,9 @@ def load_replay_buffer(model: Any, path: str | os.PathLike | io.BufferedIOBase) 
             raise InputError(
                 f"{where}: the buffer's {name} shape {tuple(saved.shape)} is not the model's {tuple(space.shape)}"
             )
+    n_envs = getattr(model, "n_envs", None)
+    if n_envs is not None and getattr(model, "env", None) is not None and int(buffer.n_envs) != int(n_envs):
+        raise InputError(f"{where} was filled by {buffer.n_envs} envs, the model runs {n_envs}: resume with the same n_envs")
     check = getattr(model, "_check_replay_buffer", None)
     if check is not None:
         check(buffer, where)

@@ -20,9 +20,11 @@ import json
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
+import numpy as np
 from stable_baselines3 import DDPG
 
 from sb3_irp.common import saving
+from sb3_irp.common.errors import PolicyDivergedError, policy_nan_message
 from sb3_irp.common.validation import check_off_policy_args
 from sb3_irp.zoo import SCENARIOS, ZooError
 from sb3_irp.zoo.meta import check_model_file
@@ -102,6 +104,13 @@ class ZooAlgorithm:
         if len(args) < 4:
             kwargs.setdefault("tb_log_name", self.zoo_name)
         return super().learn(*args, **kwargs)  # type: ignore[misc]
+
+    def _sample_action(self, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
+        # a policy whose weights turned NaN emits NaN actions; say so here rather than let the env blame the action
+        action, buffer_action = super()._sample_action(*args, **kwargs)  # type: ignore[misc]
+        if not np.all(np.isfinite(buffer_action)):
+            raise PolicyDivergedError(policy_nan_message(getattr(self, "learning_rate", None)))
+        return action, buffer_action
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """SB3's ``save`` into a temporary file, renamed onto ``<path>.zip`` when complete."""

@@ -14,7 +14,7 @@ from typing import Any
 
 import yaml
 
-from sb3_irp.common.errors import InputError
+from sb3_irp.common.errors import InputError, PolicyDivergedError
 from sb3_irp.common.validation import check_off_policy_args
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError
 
@@ -41,7 +41,8 @@ ZOO_KEYS = frozenset(
 @contextlib.contextmanager
 def one_line_errors(prog: str) -> Iterator[None]:
     """Turn :class:`ZooError` and :class:`~sb3_irp.common.InputError` into ``<prog>: error: <message>`` (one line)
-    on stderr and exit status 2."""
+    on stderr and exit status 2; a :class:`~sb3_irp.common.PolicyDivergedError` (NaN weights) into the same line
+    and exit status 1."""
     try:
         yield
     except (ZooError, InputError) as exc:
@@ -49,6 +50,10 @@ def one_line_errors(prog: str) -> Iterator[None]:
         lines = str(exc).strip().splitlines() or [type(exc).__name__]
         print(f"{prog}: error: {lines[0]}", file=sys.stderr)
         raise SystemExit(2) from None
+    except PolicyDivergedError as exc:
+        sys.stdout.flush()
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(1) from None
 
 
 def store_dict(values: Sequence[str], flag: str) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 from typing import Any
 
 from sb3_irp.common.errors import InputError
@@ -71,6 +72,12 @@ def patch_experiment_manager() -> None:
             model.learning_starts = restored_learning_starts(before, buffer)
             held = int(buffer.size()) * int(getattr(buffer, "n_envs", 1))
             print(f"Restored replay buffer: {held} transitions; learning_starts {before} -> {model.learning_starts}")
+            if 0 < self.n_timesteps <= model.learning_starts:
+                print(
+                    f"Warning: -n {self.n_timesteps} is not above the remaining learning_starts={model.learning_starts}: "
+                    "no gradient update will happen",
+                    file=sys.stderr,
+                )
         return model
 
     ExperimentManager.create_log_folder = create_log_folder
