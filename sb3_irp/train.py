@@ -12,10 +12,15 @@ before handing over to ``rl_zoo3.train.train()``:
   from the YAML), and recorded in the run's ``args.yml``;
 * ``-tb <log-folder>/tensorboard`` when no ``-tb`` is given (the paper's curves are TensorBoard scalars);
 * ``torch.set_num_threads(1)`` unless ``--num-threads`` is given;
-* checks (unknown algo/env, hyperparameters the algorithm does not take, a ``--trained-agent`` of another
-  algorithm or scenario) that end in a one-line error and exit status 2.
+* checks (unknown algo/env, hyperparameters the algorithm does not take or bad values of them, ``-n`` not
+  positive, a ``--trained-agent`` of another algorithm or scenario, truncated or foreign) that end in a one-line
+  error and exit status 2; errors while rl_zoo3 sets the run up (env config, the model's constructor) too, and
+  the run folder created for it is removed (:mod:`sb3_irp.zoo.experiment`);
+* a warning when ``-n`` is at most ``learning_starts`` (no gradient update would happen).
 
-Ctrl-C stops training and saves the model (rl_zoo3 catches ``KeyboardInterrupt`` around ``learn``).
+Ctrl-C stops training and saves the model (rl_zoo3 catches ``KeyboardInterrupt`` around ``learn``); the model and
+the replay buffer are written to temporary files renamed when complete. A resume with a saved replay buffer counts
+``learning_starts`` against the restored transitions (``docs/usage.md``, "Resuming").
 """
 
 from __future__ import annotations
