@@ -236,6 +236,9 @@ def markdown(rows: list[dict[str, Any]], family: str, min_episodes: int | None, 
         lines += ["", "\\* the rolling window never filled in at least one seed: best over all its points (noisy)."]
     seeds = [f"{r['algo']} on {r['env']}: seeds {r['seeds']}" for r in rows if r["n"]]
     lines += ["", "Seeds: " + "; ".join(seeds) + "." if seeds else "No runs found."]
+    dups = [f"{r['algo']} on {r['env']}: seed(s) {', '.join(r['duplicate_seeds'])}" for r in rows if r.get("duplicate_seeds")]
+    if dups:
+        lines += ["", "Several runs of one seed, counted as one seed (their mean): " + "; ".join(dups) + "."]
     return "\n".join(lines) + "\n"
 
 

@@ -185,3 +185,23 @@ def test_labelled_log_folders_are_their_own_rows(logs, tmp_path):
     for bad in ("=logs", "label="):
         with pytest.raises(ValueError, match="LABEL=PATH"):
             parse_root(bad)
+
+
+def test_best_scores_groups_runs_by_seed():
+    """Two runs of seed 0 (e.g. a run and its resume) are one seed, their mean, with a warning; n counts seeds."""
+    from sb3_irp.zoo.tblogs import Run
+
+    module = load_script("best_scores.py")
+
+    def run(name: str, seed: int, success: float) -> Run:
+        steps = np.array([100, 200])
+        scalars = {f"rollout/{m}": (steps, np.array([0.0, success])) for m in METRICS}
+        scalars["rollout/metrics_episodes"] = (steps, np.array([100.0, 100.0]))
+        return Run(Path(name), "ddpg", "irp-obstacles-v0", seed=seed, window=100, scalars=scalars)
+
+    runs = [run("a", 0, 0.2), run("b", 0, 0.4), run("c", 1, 0.9)]
+    with pytest.warns(UserWarning, match=r"2 runs of seed 0 \(a, b\) count as one seed"):
+        rows = module.compute(runs, "rollout", None, reps=200, size=0.95)
+    row = next(r for r in rows if r["algo"] == "ddpg" and r["env"] == "irp-obstacles-v0")
+    assert row["n"] == 2 and row["seeds"] == [0, 1] and row["duplicate_seeds"] == ["0"]
+    assert row["per_seed"]["success_rate"] == pytest.approx([0.3, 0.9])
