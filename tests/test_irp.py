@@ -64,7 +64,7 @@ def test_bad_inputs():
         small_model(horizon=0.55)
     with pytest.raises(ValueError, match="exceeds the stored prediction horizon"):
         small_model(horizon=1.5)  # stored: 10 steps of 0.1 s
-    with pytest.raises(ValueError, match="positive multiple"):
+    with pytest.raises(ValueError, match="horizon must be a finite positive number of seconds"):
         small_model(horizon=0.0)
     with pytest.raises(ValueError, match="rollout_dtype"):
         small_model(rollout_dtype="half")
