@@ -95,7 +95,7 @@ def _api_cases():
         ("learning_rate='fast'", make(learning_rate="fast"), "learning_rate"),
         ("learning_rate=nan", make(learning_rate=math.nan), "learning_rate"),
         ("buffer_size=0", make(buffer_size=0), "buffer_size"),
-        ("buffer_size<batch_size", make(buffer_size=8, batch_size=16), "buffer_size=8 is smaller than batch_size=16"),
+        ("buffer_size<batch_size", lambda f: small_irp(buffer_size=8, batch_size=16).learn(1), "buffer_size=8 is smaller"),
         ("horizon='3'", make(horizon="3"), "horizon"),
         ("horizon=None", make(horizon=None), "horizon"),
         ("horizon=nan", make(horizon=math.nan), "horizon"),
@@ -132,7 +132,9 @@ def test_ddpg_buffer_into_ddpg_and_nan_policy(files):
     from sb3_irp.zoo.algos import register_algorithms
 
     ddpg_cls = register_algorithms()["ddpg"]
-    model = ddpg_cls("MlpPolicy", fake_venv(), buffer_size=100, learning_starts=0, policy_kwargs=dict(net_arch=[8]))
+    model = ddpg_cls(
+        "MlpPolicy", fake_venv(), buffer_size=100, batch_size=16, learning_starts=0, policy_kwargs=dict(net_arch=[8])
+    )
     model.load_replay_buffer(files["ddpg_buffer"])
     assert model.replay_buffer.size() == 20
     with th.no_grad():

@@ -2,7 +2,8 @@
 
 SB3 accepts several bad values silently (``buffer_size=0``, a buffer smaller than a batch, ``learning_rate``
 given as a string) or fails far from the cause (``batch_size=-5`` at the first update). :func:`check_off_policy_args`
-runs in the constructors of :class:`sb3_irp.IRP` and of the zoo algorithms, before SB3 builds anything.
+runs in the constructors of :class:`sb3_irp.IRP` and of the zoo algorithms, before SB3 builds anything;
+:func:`check_batch_fits` when they start learning.
 """
 
 from __future__ import annotations
@@ -32,6 +33,19 @@ def check_seconds(name: str, value: Any) -> float:
     return float(value)
 
 
+def check_batch_fits(buffer_size: int, batch_size: int) -> None:
+    """Training samples batches of ``batch_size`` from at most ``buffer_size`` transitions: refuse a smaller buffer.
+
+    Checked when learning starts, not in the constructor: a model built only to act (``buffer_size=1``, as
+    ``evaluate`` and ``enjoy`` load them) never samples a batch.
+    """
+    if buffer_size < batch_size:
+        raise InputError(
+            f"buffer_size={buffer_size} is smaller than batch_size={batch_size}: every batch would repeat "
+            "transitions; raise buffer_size or lower batch_size"
+        )
+
+
 def check_off_policy_args(**kwargs: Any) -> None:
     """Check the given subset of ``learning_rate, buffer_size, learning_starts, batch_size, tau, gamma,
     gradient_steps``; raise :class:`InputError` naming the first bad one."""
@@ -45,11 +59,6 @@ def check_off_policy_args(**kwargs: Any) -> None:
         check_positive_int("batch_size", kwargs["batch_size"])
     if "learning_starts" in kwargs:
         check_positive_int("learning_starts", kwargs["learning_starts"], minimum=0)
-    if "buffer_size" in kwargs and "batch_size" in kwargs and kwargs["buffer_size"] < kwargs["batch_size"]:
-        raise InputError(
-            f"buffer_size={kwargs['buffer_size']} is smaller than batch_size={kwargs['batch_size']}: "
-            "a batch would repeat transitions; raise buffer_size or lower batch_size"
-        )
     if "tau" in kwargs and not (is_real(kwargs["tau"]) and 0.0 < float(kwargs["tau"]) <= 1.0):
         raise InputError(f"tau must be a number in (0, 1], got {kwargs['tau']!r}")
     if "gamma" in kwargs and not (is_real(kwargs["gamma"]) and 0.0 <= float(kwargs["gamma"]) <= 1.0):

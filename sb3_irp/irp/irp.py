@@ -24,7 +24,7 @@ from torch.nn import functional as F
 
 from sb3_irp.common import saving
 from sb3_irp.common.errors import InputError
-from sb3_irp.common.validation import check_off_policy_args, check_seconds
+from sb3_irp.common.validation import check_batch_fits, check_off_policy_args, check_seconds
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer
 from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, horizon_steps_from_seconds
 from sb3_irp.world import features, inflate_world
@@ -618,6 +618,9 @@ class IRP(DDPG):
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfIRP:
+        buffer = self.replay_buffer
+        capacity = buffer.buffer_size * buffer.n_envs if buffer is not None else self.buffer_size
+        check_batch_fits(int(capacity), int(self.batch_size))  # the constructor's argument check, deferred to learning
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,

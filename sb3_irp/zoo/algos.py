@@ -25,7 +25,7 @@ from stable_baselines3 import DDPG
 
 from sb3_irp.common import saving
 from sb3_irp.common.errors import PolicyDivergedError, policy_nan_message
-from sb3_irp.common.validation import check_off_policy_args
+from sb3_irp.common.validation import check_batch_fits, check_off_policy_args
 from sb3_irp.zoo import SCENARIOS, ZooError
 from sb3_irp.zoo.meta import check_model_file
 
@@ -57,6 +57,14 @@ def _jsonable(value: Any) -> Any:
         return json.loads(json.dumps(value))
     except (TypeError, ValueError):
         return None
+
+
+def _buffer_capacity(model: Any) -> int:
+    """Transitions the model's replay buffer can hold (its ``buffer_size`` before it is built)."""
+    buffer = getattr(model, "replay_buffer", None)
+    if buffer is not None:
+        return int(buffer.buffer_size) * int(buffer.n_envs)
+    return int(model.buffer_size)
 
 
 class ZooAlgorithm:
@@ -103,6 +111,7 @@ class ZooAlgorithm:
         # one TensorBoard run folder per algorithm name (ddpg and ddpg_control are both DDPG underneath)
         if len(args) < 4:
             kwargs.setdefault("tb_log_name", self.zoo_name)
+        check_batch_fits(_buffer_capacity(self), int(self.batch_size))  # type: ignore[attr-defined]
         return super().learn(*args, **kwargs)  # type: ignore[misc]
 
     def _sample_action(self, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:

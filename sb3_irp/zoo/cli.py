@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from sb3_irp.common.errors import InputError, PolicyDivergedError
-from sb3_irp.common.validation import check_off_policy_args
+from sb3_irp.common.validation import check_batch_fits, check_off_policy_args, is_real
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError
 
 #: hyperparameter keys rl_zoo3 consumes itself (ExperimentManager) before calling the algorithm's constructor
@@ -190,6 +190,8 @@ def check_hyperparam_values(hyperparams: dict[str, Any], source: str) -> None:
             pass
     try:
         check_off_policy_args(**values)
+        if is_real(values.get("buffer_size")) and is_real(values.get("batch_size")):
+            check_batch_fits(values["buffer_size"], values["batch_size"])  # the CLI always trains
     except InputError as exc:
         hint = " (or rl_zoo3's linear schedule 'lin_<value>')" if "learning_rate" in str(exc) else ""
         raise ZooError(f"{source}: {exc}{hint}") from None
