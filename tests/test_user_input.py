@@ -395,3 +395,15 @@ def test_import_sb3_irp_registers_the_ids():
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     assert "irp-traffic-v0" in proc.stdout and "irp-overtake-v0" in proc.stdout
+
+
+@pytest.mark.parametrize("key", ["truncated", "foreign"])
+def test_evaluate_names_a_truncated_or_foreign_model(files, capsys, key):
+    from sb3_irp import evaluate
+
+    with pytest.raises(SystemExit) as exc:
+        evaluate.main(["--model", str(files[key]), "--algo", "irp", "--env", ENV, "-n", "1"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error:" in line]
+    assert "Traceback" not in err and len(errors) == 1 and f"{key}.zip is truncated or not a saved" in errors[0], err
