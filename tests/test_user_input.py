@@ -118,11 +118,12 @@ def _api_cases():
 
 @pytest.mark.parametrize("case", _api_cases(), ids=lambda c: c[0])
 def test_api_bad_input_is_a_one_line_error(files, case):
-    _, call, expected = case
+    name, call, expected = case
     with pytest.raises(ValueError) as exc:
         call(files)
     message = str(exc.value)
-    assert isinstance(exc.value, InputError) or "horizon" in message  # the horizon's env check is targets.py's
+    # the checks that need the env's WorldSpec are IRP's own ValueErrors (targets.py, _check_config)
+    assert isinstance(exc.value, InputError) or name in ("horizon beyond the env", "prediction='foo'")
     assert len(message.splitlines()) == 1, message
     assert expected in message
 

@@ -161,8 +161,6 @@ class IRP(DDPG):
         check_seconds("horizon", horizon)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
-        if prediction not in PREDICTIONS:
-            raise InputError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
         super().__init__(
             policy=policy,
             env=env,
