@@ -12,10 +12,15 @@ before handing over to ``rl_zoo3.train.train()``:
   from the YAML), and recorded in the run's ``args.yml``;
 * ``-tb <log-folder>/tensorboard`` when no ``-tb`` is given (the paper's curves are TensorBoard scalars);
 * ``torch.set_num_threads(1)`` unless ``--num-threads`` is given;
-* checks (unknown algo/env, hyperparameters the algorithm does not take, a ``--trained-agent`` of another
-  algorithm or scenario) that end in a one-line error and exit status 2.
+* checks (unknown algo/env, hyperparameters the algorithm does not take or bad values of them, ``-n`` not
+  positive, a ``--trained-agent`` of another algorithm or scenario, truncated or foreign) that end in a one-line
+  error and exit status 2; errors while rl_zoo3 sets the run up (env config, the model's constructor) too, and
+  the run folder created for it is removed (:mod:`sb3_irp.zoo.experiment`);
+* a warning when ``-n`` is at most ``learning_starts`` (no gradient update would happen).
 
-Ctrl-C stops training and saves the model (rl_zoo3 catches ``KeyboardInterrupt`` around ``learn``).
+Ctrl-C stops training and saves the model (rl_zoo3 catches ``KeyboardInterrupt`` around ``learn``); the model and
+the replay buffer are written to temporary files renamed when complete. A resume with a saved replay buffer counts
+``learning_starts`` against the restored transitions (``docs/usage.md``, "Resuming").
 """
 
 from __future__ import annotations
@@ -31,7 +36,9 @@ from sb3_irp.zoo.cli import (
     apply_fixed_env_config,
     check_algo,
     check_env,
+    check_hyperparam_values,
     check_hyperparams,
+    check_n_timesteps,
     dict_flag,
     has_flag,
     load_yaml_section,
@@ -59,6 +66,7 @@ _FLAGS = {
     "--env-kwargs": {"nargs": "+", "default": None},
     "--eval-env-kwargs": {"nargs": "+", "default": None},
     "--gym-packages": {"nargs": "+", "default": []},
+    "-n --n-timesteps": {"type": int, "default": None},
 }
 
 
@@ -92,6 +100,9 @@ def prepare_argv(argv: Sequence[str]) -> list[str]:
         check_hyperparams(cls, args.algo, section, f"{conf} [{args.env}]")
     check_hyperparams(cls, args.algo, params, "-params")
     hyperparams = {**(section or {}), **params}
+    if ours:
+        check_hyperparam_values(section or {}, f"{conf} [{args.env}]")
+        check_hyperparam_values(hyperparams, "-params")
 
     yaml_env_kwargs = hyperparams.get("env_kwargs") or {}
     if not isinstance(yaml_env_kwargs, dict):
@@ -117,6 +128,12 @@ def prepare_argv(argv: Sequence[str]) -> list[str]:
         from sb3_irp.zoo.meta import check_model_file
 
         check_model_file(args.trained_agent, args.algo, args.env)
+    resumes_buffer = bool(args.trained_agent) and os.path.isfile(
+        os.path.join(os.path.dirname(args.trained_agent), "replay_buffer.pkl")
+    )
+    warning = check_n_timesteps(args.n_timesteps, hyperparams.get("learning_starts", 100))
+    if warning is not None and not resumes_buffer:  # a restored buffer counts against learning_starts
+        print(f"sb3_irp.train: warning: {warning}", file=sys.stderr)
     return argv + extra
 
 

@@ -20,8 +20,12 @@ import json
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
+import numpy as np
 from stable_baselines3 import DDPG
 
+from sb3_irp.common import saving
+from sb3_irp.common.errors import PolicyDivergedError, policy_nan_message
+from sb3_irp.common.validation import check_batch_fits, check_off_policy_args
 from sb3_irp.zoo import SCENARIOS, ZooError
 from sb3_irp.zoo.meta import check_model_file
 
@@ -55,6 +59,14 @@ def _jsonable(value: Any) -> Any:
         return None
 
 
+def _buffer_capacity(model: Any) -> int:
+    """Transitions the model's replay buffer can hold (its ``buffer_size`` before it is built)."""
+    buffer = getattr(model, "replay_buffer", None)
+    if buffer is not None:
+        return int(buffer.buffer_size) * int(buffer.n_envs)
+    return int(model.buffer_size)
+
+
 class ZooAlgorithm:
     """Mixin for the zoo classes; put it before the SB3 algorithm in the bases."""
 
@@ -67,6 +79,8 @@ class ZooAlgorithm:
             if key in kwargs and kwargs[key] != value:
                 raise ZooError(f"--algo {self.zoo_name} fixes {key}={value!r}, got {key}={kwargs[key]!r}")
             kwargs[key] = value
+        checked = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "gradient_steps")
+        check_off_policy_args(**{k: kwargs[k] for k in checked if k in kwargs})
         # check the env before the algorithm does (IRP refuses a wrong action space with a long ValueError)
         meta = self._check_env(env) if env is not None and hasattr(env, "get_attr") else None
         super().__init__(policy, env, *args, **kwargs)  # type: ignore[call-arg]
@@ -97,7 +111,28 @@ class ZooAlgorithm:
         # one TensorBoard run folder per algorithm name (ddpg and ddpg_control are both DDPG underneath)
         if len(args) < 4:
             kwargs.setdefault("tb_log_name", self.zoo_name)
+        check_batch_fits(_buffer_capacity(self), int(self.batch_size))  # type: ignore[attr-defined]
         return super().learn(*args, **kwargs)  # type: ignore[misc]
+
+    def _sample_action(self, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
+        # a policy whose weights turned NaN emits NaN actions; say so here rather than let the env blame the action
+        action, buffer_action = super()._sample_action(*args, **kwargs)  # type: ignore[misc]
+        if not np.all(np.isfinite(buffer_action)):
+            raise PolicyDivergedError(policy_nan_message(getattr(self, "learning_rate", None)))
+        return action, buffer_action
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """SB3's ``save`` into a temporary file, renamed onto ``<path>.zip`` when complete."""
+        saving.save_model(super().save, path, exclude=exclude, include=include)  # type: ignore[misc]
+
+    def save_replay_buffer(self, path: Any) -> None:
+        """The filled rows of the buffer only, crash-safe (:mod:`sb3_irp.common.saving`)."""
+        assert self.replay_buffer is not None, "The replay buffer is not defined"  # type: ignore[attr-defined]
+        saving.save_replay_buffer(self.replay_buffer, path)  # type: ignore[attr-defined]
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """A buffer of :meth:`save_replay_buffer` (or SB3's plain pickle), checked against this model."""
+        saving.load_replay_buffer(self, path)
 
     @classmethod
     def load(cls, path: Any, env: Any = None, *args: Any, **kwargs: Any) -> Any:
