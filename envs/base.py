@@ -15,12 +15,14 @@ Per policy step (``dt = 1 / policy_frequency``, default 0.1 s):
 2. The true world after the step gives the reward: :func:`sb3_irp.world.reward` on the true ego at
    ``t`` and ``t+1`` and the true participants at ``t+1`` (the one reward implementation; its
    ``collided`` / ``offroad`` flags terminate the episode).
-3. Perception: localization noise on the ego, detection noise on the others, a sensor range, ``K``
-   slots sorted by distance, predictions over ``H`` steps -> the world of ``info["world"]`` and the
-   observation ``features(world)``. ``info["world"]`` always holds the *true sizes*; with
-   ``uncertainty=True`` the observation is ``features(*inflate_world(ego, others[:, 0], Sigma_e0,
-   Sigma_o0, k_sigma), mask, road)`` with the step-0 covariances of ``world_spec.covariances()``, so
-   a learner that propagates uncertainty inflates from the stored world once, never twice.
+3. Perception: localization noise on the ego, detection noise on the others, predictions over ``H``
+   steps of *every* participant (``world_slots`` slots in a fixed participant order) -> the world of
+   ``info["world"]``, and the observation ``observe(world at step 0)`` (:func:`sb3_irp.world.observe`:
+   the sensor range and the ``K`` nearest slots are chosen there, the one place, which the learner calls
+   on its predicted worlds too). ``info["world"]`` always holds the *true sizes*; with
+   ``uncertainty=True`` ``observe`` inflates the ego and the ``K`` slots with the step-0 covariances of
+   ``world_spec.covariances()``, so a learner that propagates uncertainty inflates from the stored
+   world once, never twice.
 
 **Planning start state.** Tracked mode re-plans from the *perceived* position ``s, d`` (what a real
 planner would use), and by default (``replan_from="perceived_position"``) takes the velocities and
@@ -67,7 +69,7 @@ from highway_env.envs.common.abstract import AbstractEnv
 from envs import predictors
 from envs.rendering import IRPViewer
 from envs.vehicles import LANE_WIDTH, EgoVehicle, ParkedVehicle, RandomLaneChangeVehicle, StraightRoad
-from sb3_irp.world import advance, evaluate, features, goal_from_action, inflate_world, plan, reward
+from sb3_irp.world import advance, evaluate, goal_from_action, observe, plan, reward
 from sb3_irp.world.layout import (
     EGO_D,
     EGO_D_DDOT,
@@ -377,6 +379,8 @@ class IRPEnv(AbstractEnv):
             dt=1.0 / c["policy_frequency"],
             max_others=c["max_others"],
             prediction_steps=c["prediction_steps"],
+            world_slots=max(c["max_others"], c["obstacles_count"] + c["traffic_count"]),
+            sensor_range=c["sensor_range"],
             reward=RewardWeights(**c["reward"]),
             actions=ActionRanges(**c["action_ranges"]),
             uncertainty=unc,
@@ -671,7 +675,7 @@ class IRPEnv(AbstractEnv):
     def _perceive(self, true_others: np.ndarray | None = None) -> None:
         """Noisy perception + prediction of the current true world -> ``self._world``, ``self._obs``."""
         spec = self.world_spec
-        k_slots, h = spec.max_others, spec.prediction_steps
+        n_slots, h = spec.world_slots, spec.prediction_steps
         if true_others is None:
             true_others = self._true_others()
         noise = self._noise_rng
@@ -682,33 +686,30 @@ class IRPEnv(AbstractEnv):
         if self._tracked_goal_mode:
             # the world's ego is the state the next plan starts from (perceived position, the plan's derivatives)
             ego = self._start = self._planning_start()
+        # every participant, in the fixed order of ``self._others``; range and K slots are ``observe``'s
         n = true_others.shape[0]
-        others = np.zeros((k_slots, h + 1, OTHER_DIM), dtype=np.float32)
-        mask = np.zeros(k_slots, dtype=np.float32)
+        if n > n_slots:
+            raise RuntimeError(f"{n} participants but world_slots={n_slots} (obstacles_count + traffic_count)")
+        others = np.zeros((n_slots, h + 1, OTHER_DIM), dtype=np.float32)
+        mask = np.zeros(n_slots, dtype=np.float32)
         if n:
             error = noise.standard_normal((n, OTHER_DIM)) * self._others_noise_std
             perceived = true_others + error
-            dist = np.hypot(perceived[:, OTH_S] - ego[EGO_S], perceived[:, OTH_D] - ego[EGO_D])
-            idx = np.flatnonzero(dist <= self.config["sensor_range"])
-            idx = idx[np.argsort(dist[idx], kind="stable")][:k_slots]
-            m = idx.size
-            if m:
-                predictor = self.config["predictor"]
-                if predictor == "constant_velocity":
-                    pred = predictors.constant_velocity(perceived[idx], h, spec.dt)
-                elif predictor == "lane_following":
-                    centres = self.road.lane_centres - self._y_ref
-                    pred = predictors.lane_following(perceived[idx], h, spec.dt, centres, RandomLaneChangeVehicle.TAU_LATERAL)
-                else:
-                    pred = self._oracle_future()[idx] + error[idx][:, None, :]
-                others[:m] = pred
-                mask[:m] = 1.0
+            predictor = self.config["predictor"]
+            if predictor == "constant_velocity":
+                pred = predictors.constant_velocity(perceived, h, spec.dt)
+            elif predictor == "lane_following":
+                centres = self.road.lane_centres - self._y_ref
+                pred = predictors.lane_following(perceived, h, spec.dt, centres, RandomLaneChangeVehicle.TAU_LATERAL)
+            else:
+                pred = self._oracle_future() + error[:, None, :]
+            others[:n] = pred
+            mask[:n] = 1.0
         ego32 = ego.astype(np.float32)
         self._world = {"ego": ego32, "others": others, "mask": mask, "road": self._road_vec.copy()}
-        obs_ego, obs_others = ego32, others[:, 0]
-        if spec.inflate_observation:
-            obs_ego, obs_others = inflate_world(ego32, obs_others, self._ego_cov0, self._others_cov0, spec.uncertainty.k_sigma)
-        self._obs = np.asarray(features(obs_ego, obs_others, mask, self._road_vec, spec), dtype=np.float32)
+        self._obs = np.asarray(
+            observe(ego32, others[:, 0], mask, self._road_vec, spec, self._ego_cov0, self._others_cov0), dtype=np.float32
+        )
 
     def _oracle_future(self) -> np.ndarray:
         """``[N, H+1, 7]`` true future of the others, simulated on a deep copy of the road.

@@ -125,13 +125,13 @@ def test_lazy_allocation_and_bytes_per_transition():
     spec = WorldSpec()  # K = 5, H = 30
     obs_space = spaces.Box(-5, 5, (spec.obs_dim,), dtype=np.float32)
     act_space = spaces.Box(-1, 1, (4,), dtype=np.float32)
-    buf = WorldReplayBuffer(10_000_000, obs_space, act_space, n_envs=2, max_others=5, prediction_steps=30)
+    buf = WorldReplayBuffer(10_000_000, obs_space, act_space, n_envs=2, world_slots=5, prediction_steps=30)
     assert "observations" not in buf.__dict__ and "world_others" not in buf.__dict__
     bpt = buf.bytes_per_transition()
     assert bpt["sb3"] == 2 * 51 * 4 + 4 * 4 + 12  # obs and next_obs (11 + 5 * 8 features), action, reward, done, timeout
     assert bpt["world"] == (9 + 5 * 31 * 7 + 5 + 6) * 4
     assert bpt["total"] == bpt["sb3"] + bpt["world"]
-    small = WorldReplayBuffer(4, obs_space, act_space, n_envs=2, max_others=5, prediction_steps=30)
+    small = WorldReplayBuffer(4, obs_space, act_space, n_envs=2, world_slots=5, prediction_steps=30)
     w = random_worlds(2, spec, np.random.default_rng(0))
     obs = world_features(w, spec).astype(np.float32)
     small.add(obs, obs, np.zeros((2, 4)), np.zeros(2), np.zeros(2), [{}, {}], world=w)
@@ -152,9 +152,9 @@ def test_buffer_errors():
     w = random_worlds(1, spec, np.random.default_rng(0))
     with pytest.raises(KeyError, match="lacks"):
         buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world={"ego": w["ego"]})
-    buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world=w)  # infers K=3, H=10
+    buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world=w)  # infers N=3, H=10
     bad = dict(w, others=np.zeros((1, 3, 8, 7), dtype=np.float32))
-    with pytest.raises(ValueError, match="K=3, H=7"):
+    with pytest.raises(ValueError, match="N=3, H=7"):
         buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world=bad)
 
 

@@ -14,7 +14,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs
 from envs.vehicles import EgoVehicle, ParkedVehicle, RandomLaneChangeVehicle, lane_changes_per_minute
-from sb3_irp.world import advance, features, goal_from_action, inflate_world, plan, reward
+from sb3_irp.world import advance, features, goal_from_action, inflate_world, observe, plan, reward
 from sb3_irp.world import layout as L
 
 IDS = list(envs.ENV_IDS)
@@ -240,29 +240,94 @@ def test_oracle_sees_the_true_future():
     assert checked >= 3
 
 
+def reference_observation(world: dict, spec, step: int = 0) -> np.ndarray:
+    """Slow obvious ``f`` of a world at one step: sort the present participants within the sensor range by
+    distance (Python's stable ``sorted``), keep the first K, inflate (UP), scale."""
+    ego, others, mask, road = (np.asarray(world[k], dtype=np.float64) for k in ("ego", "others", "mask", "road"))
+    others = others[:, step]
+    dist = [math.hypot(o[L.OTH_S] - ego[L.EGO_S], o[L.OTH_D] - ego[L.EGO_D]) for o in others]
+    order = sorted((i for i in range(len(mask)) if mask[i] > 0.5 and dist[i] <= spec.sensor_range), key=lambda i: dist[i])
+    slots = np.zeros((spec.max_others, L.OTHER_DIM))
+    present = np.zeros(spec.max_others)
+    for k, i in enumerate(order[: spec.max_others]):
+        slots[k], present[k] = others[i], 1.0
+    if spec.inflate_observation:
+        ego_cov, others_cov = spec.covariances()
+        ego, slots = inflate_world(ego, slots, ego_cov[step], others_cov[step], spec.uncertainty.k_sigma)
+    return features(ego, slots, present, road, spec)
+
+
 @pytest.mark.parametrize("uncertainty", [False, True])
 @pytest.mark.parametrize("env_id", ["irp-overtake-v0", "irp-lane-change-v0"])
-def test_observation_is_features_of_info_world(env_id, uncertainty):
-    env = make(env_id, uncertainty=uncertainty)
+def test_observation_is_observe_of_info_world(env_id, uncertainty):
+    """The observation is ``observe(world at step 0)`` bit for bit, and the slow reference ``f``; the world
+    holds every participant in a fixed order (``world_slots`` slots), the observation the K nearest in range."""
+    env = make(env_id, uncertainty=uncertainty, sensor_range=40.0)
     spec = env.world_spec
-    assert spec.inflate_observation is uncertainty
-    ego_cov, others_cov = spec.covariances()
+    assert spec.inflate_observation is uncertainty and spec.world_slots == 5 and spec.sensor_range == 40.0
     worlds, _, _, observations = _rollout_worlds(env, 30, seed=1)
-    for w, obs in zip(worlds, observations):
+    n_dropped = 0
+    for w, obs in zip(worlds, observations, strict=True):
         assert w["ego"].dtype == w["others"].dtype == w["mask"].dtype == w["road"].dtype == np.float32
-        assert w["others"].shape == (spec.max_others, spec.prediction_steps + 1, L.OTHER_DIM)
-        ego, others = w["ego"], w["others"][:, 0]
-        if uncertainty:
-            ego, others = inflate_world(ego, others, ego_cov[0], others_cov[0], spec.uncertainty.k_sigma)
-            assert ego[L.EGO_LENGTH] > 5.0
-        np.testing.assert_array_equal(obs, features(ego, others, w["mask"], w["road"], spec))
+        assert w["others"].shape == (spec.world_slots, spec.prediction_steps + 1, L.OTHER_DIM)
+        np.testing.assert_array_equal(obs, observe(w["ego"], w["others"][:, 0], w["mask"], w["road"], spec, *covs0(spec)))
+        np.testing.assert_allclose(obs, reference_observation(w, spec), atol=1e-5)
         assert obs.dtype == np.float32
-        # empty slots are zeros, present slots come first, sorted by distance
-        m = w["mask"] > 0
-        assert not np.any(w["others"][~m])
-        assert np.all(m[: m.sum()])
-        dist = np.hypot(w["others"][m, 0, L.OTH_S] - w["ego"][L.EGO_S], w["others"][m, 0, L.OTH_D] - w["ego"][L.EGO_D])
-        assert np.all(np.diff(dist) >= -1e-4)
+        if uncertainty:
+            assert obs[7] * spec.scales.length > 5.0  # the ego's inflated length
+        # empty world slots are zeros, present ones come first (all participants of the episode)
+        m = w["mask"] > 0.5
+        assert not np.any(w["others"][~m]) and np.all(m[: m.sum()])
+        assert m.sum() == len(env._others)
+        n_dropped += int(m.sum() - obs[11 + 7 :: 8].sum())  # present in the world, not observed
+    assert n_dropped > 0  # some participants were beyond the range: the range mask was exercised
+
+
+def covs0(spec):
+    ego_cov, others_cov = spec.covariances()
+    return ego_cov[0], others_cov[0]
+
+
+def test_observe_equals_env_observation_for_shuffled_slots_and_at_the_sensor_range():
+    """Participants placed just inside and just outside the sensor range (no noise), in any slot order:
+    the env observes exactly those inside, nearest first, and ``observe`` of its world (or of the world
+    with its slots shuffled) is the env's observation."""
+    rng = np.random.default_rng(0)
+    env = make("irp-traffic-v0", sensor_range=30.0, traffic_count=5, traffic_s_range=[-40.0, 120.0], **ZERO_NOISE)
+    spec = env.world_spec
+    eps = 1e-3
+    for seed in range(6):
+        env.reset(seed=seed)
+        ego = env._true_ego
+        n = len(env._others)
+        if n < 3:
+            continue
+        inside, outside = rng.choice(n, 2, replace=False)
+        for i, v in enumerate(env._others):  # the others: one just inside, one just outside, the rest random
+            ds = {inside: 30.0 - eps, outside: -(30.0 + eps)}.get(i, rng.uniform(-45.0, 45.0))
+            if i in (inside, outside):
+                v.position = np.array([ego[L.EGO_S] + ds, ego[L.EGO_D] + env._y_ref])
+            else:
+                v.position = np.array([ego[L.EGO_S] + ds, v.position[1]])
+        env._perceive()
+        w, obs = env._world, env._obs
+        dist = np.hypot(w["others"][:n, 0, L.OTH_S] - w["ego"][L.EGO_S], w["others"][:n, 0, L.OTH_D] - w["ego"][L.EGO_D])
+        assert dist[inside] <= 30.0 < dist[outside]
+        n_seen = int(np.sum(dist <= 30.0))
+        present = obs[11 + 7 :: 8]
+        assert present.sum() == min(n_seen, spec.max_others)
+        seen_ds = obs[11::8][present > 0] * spec.scales.position_s
+        assert np.any(np.isclose(seen_ds, 30.0 - eps, atol=1e-4))  # the one just inside is observed
+        assert not np.any(np.isclose(np.abs(seen_ds), 30.0 + eps, atol=1e-4))  # the one just outside is not
+        np.testing.assert_allclose(obs, reference_observation(w, spec), atol=1e-5)
+        for _ in range(3):
+            perm = rng.permutation(spec.world_slots)
+            shuffled = dict(w, others=w["others"][perm], mask=w["mask"][perm])
+            np.testing.assert_array_equal(observe(shuffled["ego"], shuffled["others"][:, 0], shuffled["mask"], w["road"], spec), obs)
+        # the env's own participant order does not matter either
+        env._others = [env._others[i] for i in rng.permutation(n)]
+        env._perceive()
+        np.testing.assert_array_equal(env._obs, obs)
 
 
 def test_perception_noise_and_sensor_range():
@@ -273,11 +338,13 @@ def test_perception_noise_and_sensor_range():
         true = env._true_others()
         dist = np.hypot(true[:, 0] - env._true_ego[0], true[:, 1] - env._true_ego[1])
         w = env._world
-        n = int(w["mask"].sum())
+        assert int(w["mask"].sum()) == len(true)  # the world holds every participant
+        n = int(env._obs[11 + 7 :: 8].sum())  # the observation the nearest ones in range
         assert n <= np.sum(dist <= 31.0)  # noise is 0.2 m
         seen += n
-        # noisy: perceived ego differs from the true one
+        # noisy: perceived ego differs from the true one, and so do the others
         assert not np.allclose(w["ego"][:2], env._true_ego[:2].astype(np.float32))
+        assert not np.allclose(w["others"][: len(true), 0, :2], true[:, :2].astype(np.float32))
     assert seen > 0
 
 
@@ -298,8 +365,9 @@ def test_world_spec_follows_config():
     assert u.ego_acc_std_s > 0.3
     assert env.world_spec.dt == pytest.approx(0.2) and env.world_spec.max_others == 3
     assert env.observation_space.shape == (11 + 3 * 8,)
+    assert env.world_spec.world_slots == 5  # the scenario's 5 traffic participants, K = 3 of them observed
     _, info = env.reset(seed=0)
-    assert info["world"]["others"].shape == (3, 11, 7)
+    assert info["world"]["others"].shape == (5, 11, 7)
     perfect = make("irp-traffic-v0", perfect_tracking=True).world_spec.uncertainty
     assert perfect.ego_acc_std_s == 0.0 and perfect.ego_acc_std_d == 0.0
 

@@ -1,8 +1,9 @@
 """A replay buffer that also stores the Frenet world each observation was built from.
 
 Besides SB3's arrays it keeps, per transition ``t`` and env ``e``, the world of ``s_t``:
-``ego [N, E, 9]``, ``others [N, E, K, H+1, 7]`` (the predictions made at ``t``), ``mask [N, E, K]`` and
-``road [N, E, 6]``. The infos SB3 hands to :meth:`add` describe ``s_{t+1}``, so the world of ``s_t``
+``ego [B, E, 9]``, ``others [B, E, N, H+1, 7]`` (the predictions made at ``t`` of all ``N = world_slots``
+participants, in the env's fixed participant order), ``mask [B, E, N]`` and ``road [B, E, 6]`` (``B`` the
+buffer size). Observations of the world are rebuilt with :func:`sb3_irp.world.observe`. The infos SB3 hands to :meth:`add` describe ``s_{t+1}``, so the world of ``s_t``
 comes from the algorithm: :class:`sb3_irp.IRP` sets :attr:`WorldReplayBuffer.pending_world` (the world
 of its ``_last_obs``) right before SB3's ``_store_transition`` calls :meth:`add`; a direct caller may
 pass ``world=`` instead.
@@ -41,17 +42,19 @@ class WorldReplayBufferSamples(NamedTuple):
     rewards: th.Tensor
     discounts: th.Tensor | None = None
     ego: th.Tensor | None = None  # [B, 9]
-    others: th.Tensor | None = None  # [B, K, H+1, 7]
-    mask: th.Tensor | None = None  # [B, K]
+    others: th.Tensor | None = None  # [B, N, H+1, 7]
+    mask: th.Tensor | None = None  # [B, N]
     road: th.Tensor | None = None  # [B, 6]
 
 
 class WorldReplayBuffer(ReplayBuffer):
     """:class:`~stable_baselines3.common.buffers.ReplayBuffer` that also stores the world at ``t``.
 
-    :param max_others: ``K``; inferred from the first world added when ``None``
+    :param world_slots: ``N``, the participant slots of a world (``WorldSpec.world_slots``); inferred from
+        the first world added when ``None``
     :param prediction_steps: ``H`` (the others array holds ``H+1`` steps); inferred when ``None``
     :param world_dtype: dtype of the stored world arrays (float32 like the env's ``info["world"]``)
+    :param max_others: former name of ``world_slots`` (models saved before the rename pass it)
 
     ``optimize_memory_usage=True`` is not supported (the world of ``s_{t+1}`` is not needed, and
     SB3's memory-optimised layout cannot be combined with timeout handling anyway).
@@ -66,9 +69,10 @@ class WorldReplayBuffer(ReplayBuffer):
         n_envs: int = 1,
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
-        max_others: int | None = None,
+        world_slots: int | None = None,
         prediction_steps: int | None = None,
         world_dtype: Any = np.float32,
+        max_others: int | None = None,
     ):
         if optimize_memory_usage:
             raise ValueError(
@@ -89,13 +93,21 @@ class WorldReplayBuffer(ReplayBuffer):
         # Drop SB3's eagerly created arrays: they (and the world arrays) are created on first use.
         for name in _BASE_ARRAYS:
             self.__dict__.pop(name, None)
-        self.max_others = max_others
+        if world_slots is not None and max_others is not None and world_slots != max_others:
+            raise ValueError(f"world_slots={world_slots} and its former name max_others={max_others} disagree")
+        self.world_slots = world_slots if world_slots is not None else max_others
         self.prediction_steps = prediction_steps
         self.world_dtype = np.dtype(world_dtype)
         self._base_allocated = False
         self._world_allocated = False
         #: world of ``s_t`` (dict of ``[n_envs, ...]`` arrays) consumed by the next :meth:`add`
         self.pending_world: dict[str, np.ndarray] | None = None
+
+    def __setstate__(self, state: dict) -> None:
+        # buffers pickled before ``max_others`` was renamed ``world_slots``
+        if "world_slots" not in state and "max_others" in state:
+            state["world_slots"] = state.pop("max_others")
+        self.__dict__.update(state)
 
     # ------------------------------------------------------------------ lazy allocation
     def __getattr__(self, name: str):
@@ -120,12 +132,12 @@ class WorldReplayBuffer(ReplayBuffer):
         self._base_allocated = True
 
     def _allocate_world(self) -> None:
-        if self.max_others is None or self.prediction_steps is None:
+        if self.world_slots is None or self.prediction_steps is None:
             raise RuntimeError(
-                "WorldReplayBuffer: the world shapes (max_others, prediction_steps) are unknown before the first add(); "
+                "WorldReplayBuffer: the world shapes (world_slots, prediction_steps) are unknown before the first add(); "
                 "pass them to the constructor (IRP does)."
             )
-        n, e, k, h1 = self.buffer_size, self.n_envs, self.max_others, self.prediction_steps + 1
+        n, e, k, h1 = self.buffer_size, self.n_envs, self.world_slots, self.prediction_steps + 1
         total = n * e * self._world_floats_per_transition() * self.world_dtype.itemsize
         try:
             import psutil
@@ -143,7 +155,7 @@ class WorldReplayBuffer(ReplayBuffer):
         self._world_allocated = True
 
     def _world_floats_per_transition(self) -> int:
-        k, h1 = self.max_others or 0, (self.prediction_steps or 0) + 1
+        k, h1 = self.world_slots or 0, (self.prediction_steps or 0) + 1
         return EGO_DIM + k * h1 * OTHER_DIM + k + ROAD_DIM
 
     def bytes_per_transition(self) -> dict[str, int]:
@@ -152,7 +164,7 @@ class WorldReplayBuffer(ReplayBuffer):
         act = self.action_dim * np.dtype(self._maybe_cast_dtype(self.action_space.dtype)).itemsize
         sb3 = 2 * obs + act + 3 * 4  # obs, next_obs, action, reward, done, timeout
         world = self._world_floats_per_transition() * self.world_dtype.itemsize
-        k, h1 = self.max_others or 0, (self.prediction_steps or 0) + 1
+        k, h1 = self.world_slots or 0, (self.prediction_steps or 0) + 1
         return {
             "sb3": sb3,
             "world": world,
@@ -167,16 +179,16 @@ class WorldReplayBuffer(ReplayBuffer):
             raise KeyError(f"world dict lacks {missing}; expected keys {WORLD_KEYS}")
         others = np.asarray(world["others"])
         if others.ndim != 4 or others.shape[0] != self.n_envs or others.shape[-1] != OTHER_DIM:
-            raise ValueError(f"world['others'] must be [n_envs={self.n_envs}, K, H+1, {OTHER_DIM}], got {others.shape}")
+            raise ValueError(f"world['others'] must be [n_envs={self.n_envs}, N, H+1, {OTHER_DIM}], got {others.shape}")
         k, h1 = others.shape[1], others.shape[2]
-        if self.max_others is None:
-            self.max_others = k
+        if self.world_slots is None:
+            self.world_slots = k
         if self.prediction_steps is None:
             self.prediction_steps = h1 - 1
-        if (k, h1 - 1) != (self.max_others, self.prediction_steps):
+        if (k, h1 - 1) != (self.world_slots, self.prediction_steps):
             raise ValueError(
-                f"world['others'] has K={k}, H={h1 - 1} but the buffer was built for "
-                f"K={self.max_others}, H={self.prediction_steps}"
+                f"world['others'] has N={k}, H={h1 - 1} but the buffer was built for "
+                f"N={self.world_slots}, H={self.prediction_steps}"
             )
         expected = {"ego": (self.n_envs, EGO_DIM), "mask": (self.n_envs, k), "road": (self.n_envs, ROAD_DIM)}
         for key, shape in expected.items():

@@ -37,8 +37,9 @@ def predict_constant_velocity(present: np.ndarray, steps: int, dt: float) -> np.
 
 
 def random_worlds(n: int, spec: WorldSpec, rng: np.random.Generator, dtype=np.float32) -> dict[str, np.ndarray]:
-    """``n`` random but plausible worlds (ego on a 3-lane road, some others close ahead, CV predictions)."""
-    k_max, h = spec.max_others, spec.prediction_steps
+    """``n`` random but plausible worlds (ego on a 3-lane road, some others close ahead, CV predictions),
+    ``spec.world_slots`` participant slots, the present ones first, in no particular order."""
+    k_max, h = spec.world_slots, spec.prediction_steps
     ego = np.zeros((n, EGO_DIM))
     ego[:, 0] = rng.uniform(0.0, 300.0, n)  # s
     ego[:, 1] = rng.uniform(-1.0, 1.0, n)  # d
@@ -101,10 +102,10 @@ class FakeWorldEnv(gym.Env):
 
     def _world(self) -> dict[str, np.ndarray]:
         spec = self.world_spec
-        others = np.zeros((spec.max_others, spec.prediction_steps + 1, OTHER_DIM))
+        others = np.zeros((spec.world_slots, spec.prediction_steps + 1, OTHER_DIM))
         m = len(self._others)
         others[:m] = predict_constant_velocity(self._others, spec.prediction_steps, spec.dt)
-        mask = np.zeros(spec.max_others)
+        mask = np.zeros(spec.world_slots)
         mask[:m] = 1.0
         return {
             "ego": self._ego.astype(np.float32),
@@ -128,14 +129,13 @@ class FakeWorldEnv(gym.Env):
         v = rng.uniform(6.0, 12.0)
         self._ego = np.array([0.0, rng.uniform(-0.5, 0.5), 0.0, 0.0, v, 0.0, 0.0, 4.5, 1.8])
         m = int(rng.integers(self.n_others[0], self.n_others[1] + 1))
-        m = min(m, spec.max_others)
+        m = min(m, spec.world_slots)
         others = np.zeros((m, OTHER_DIM))
         others[:, OTH_S] = rng.uniform(20.0, 90.0, m)
         others[:, OTH_D] = rng.choice([-4.0, 0.0, 4.0], m)
         others[:, 3], others[:, 4] = 4.5, 1.8
         others[:, OTH_V_S] = rng.uniform(0.0, 8.0, m)
-        order = np.argsort(np.abs(others[:, OTH_S] - self._ego[EGO_S]))
-        self._others = others[order]
+        self._others = others  # fixed participant order; observe() chooses and sorts the slots
         self._road = np.array([16.7, 13.9, -6.0, 6.0, self.goal_s, 4.0])
         return self._obs_info()
 

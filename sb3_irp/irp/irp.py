@@ -24,7 +24,7 @@ from torch.nn import functional as F
 
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer
 from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, horizon_steps_from_seconds
-from sb3_irp.world import features, inflate_world
+from sb3_irp.world import observe
 from sb3_irp.world.layout import WorldSpec
 
 SelfIRP = TypeVar("SelfIRP", bound="IRP")
@@ -65,13 +65,12 @@ def _as_world_spec(spec: Any) -> WorldSpec:
 
 
 def world_features(world: dict[str, np.ndarray], spec: WorldSpec) -> np.ndarray:
-    """The observation the env builds from ``world`` (leading dims allowed): ``f``, inflated at step 0 if UP."""
-    ego, others, mask, road = (np.asarray(world[k], dtype=np.float64) for k in WORLD_KEYS)
-    others0 = others[..., 0, :]
-    if spec.inflate_observation:
-        ego_cov, others_cov = spec.covariances()
-        ego, others0 = inflate_world(ego, others0, ego_cov[0], others_cov[0], spec.uncertainty.k_sigma)
-    return features(ego, others0, mask, road, spec)
+    """The observation the env builds from ``world`` (leading dims allowed): :func:`~sb3_irp.world.observe`
+    of step 0 with the step-0 covariances (used iff ``spec.inflate_observation``), in the world's dtype
+    (float32 for an env's world: the env's own computation, bit for bit)."""
+    ego, others, mask, road = (np.asarray(world[k]) for k in WORLD_KEYS)
+    ego_cov, others_cov = spec.covariances()
+    return observe(ego, others[..., 0, :], mask, road, spec, ego_cov[0], others_cov[0])
 
 
 class IRP(DDPG):
@@ -279,7 +278,8 @@ class IRP(DDPG):
                 f"IRP needs a WorldReplayBuffer (sub)class as replay_buffer_class, not {self.replay_buffer_class}"
             )
         self.replay_buffer_kwargs = dict(self.replay_buffer_kwargs or {})
-        self.replay_buffer_kwargs.update(max_others=spec.max_others, prediction_steps=spec.prediction_steps)
+        self.replay_buffer_kwargs.pop("max_others", None)  # the former name of world_slots (older saved models)
+        self.replay_buffer_kwargs.update(world_slots=spec.world_slots, prediction_steps=spec.prediction_steps)
         super()._setup_model()
         self._build_targets()
 
@@ -346,7 +346,7 @@ class IRP(DDPG):
         if not err <= 1e-3:
             raise ValueError(
                 f"The env's observation differs from f(info['world']) by {err:.3g}: IRP rebuilds observations with f, "
-                "so the env must emit obs = features(world) (inflated iff world_spec.inflate_observation)."
+                "so the env must emit obs = sb3_irp.world.observe(world at step 0) (inflated iff world_spec.inflate_observation)."
             )
 
     def _setup_learn(

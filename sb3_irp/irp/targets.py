@@ -3,10 +3,17 @@
 Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes predicted steps):
 
 * ``s_{t,0}`` is the stored world at ``t``; ``r_t = R_{t,delta}`` the reward the env really paid.
-* Others at step ``k`` are the predictions made at ``t`` (``others[:, :, k]``), for RP and IRP alike.
+* Others at step ``k`` are the predictions made at ``t`` (``others[:, :, k]``), for RP and IRP alike:
+  all ``N`` participants of the world.
+* Observations: ``o_k = f(s_k)`` is :func:`sb3_irp.world.observe` of the predicted world at step ``k``
+  (the ego at ``k``, ``others[:, :, k]``, the mask, the road): the sensor range and the ``K`` nearest
+  slots are chosen at every step from the predicted positions, exactly as the env chooses them from
+  what it perceives at ``t + k``, so ``pi'`` and ``Q'`` see the observations the env would produce.
+* ``g`` (the predicted rewards and collision checks) uses all ``N`` present participants, like the
+  env's reward uses all true ones, observed or not.
 * RP:  ``ego_k = advance(ego_0, plan(ego_0, goal(a_t, ego_0)), k dt)`` (the plan of ``a_t``, never re-planned).
 * IRP: ``ego_1`` as RP; ``ego_{k+1} = advance(ego_k, plan(ego_k, goal(pi'(o_k), ego_k)), dt)``, with
-  ``o_k = f(ego_k, others_k)``: the target actor re-plans at every predicted step.
+  ``o_k = f(s_k)``: the target actor re-plans at every predicted step.
 * IRP with a re-planning period of ``c > 1`` steps (``replan_steps``): the plan made at step ``j``
   (``a_t``'s at ``j = 0``, ``pi'(o_j)``'s at ``j = c, 2c, ...``) is followed for ``c`` steps,
   ``ego_{k+1} = advance(ego_j, plan_j, (k + 1 - j) dt)`` for ``j <= k < j + c``. ``c = 1`` is the
@@ -26,7 +33,8 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
   in the same way: ``clamp(Q', value_min, value_max)``.
 * UP: ego and others at step ``k`` are Minkowski-inflated with the propagated covariances
   ``Sigma_k`` (``WorldSpec.covariances()[.][k]``) both in the observation ``o_k`` fed to the
-  networks and in the collision check of ``g``.
+  networks and in the collision check of ``g``. All ``N`` participants are inflated once (prologue)
+  and ``observe`` takes their sizes as given (the inflation does not move the centres it sorts by).
 
 The rollouts use the *target* actor and critic: ``y`` is the return of the slowly moving target
 policy, like DDPG's ``Q'(s_{t+1}, pi'(s_{t+1}))``; re-planning with the online actor would make the
@@ -44,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 
-from sb3_irp.world import _xp, advance, features, goal_from_action, inflate_ego, inflate_others, plan, reward
+from sb3_irp.world import _xp, advance, goal_from_action, inflate_ego, inflate_others, observe, plan, reward
 from sb3_irp.world.layout import (
     WorldSpec,
 )
@@ -261,7 +269,7 @@ class TargetBuilder:
         (inflated) version and ``o_1``.
         """
         spec, h, dt = self.spec, self.horizon_steps, self.spec.dt
-        others = others[:, :, : h + 1].transpose(1, 2)  # [B, H'+1, K, 7]
+        others = others[:, :, : h + 1].transpose(1, 2)  # [B, H'+1, N, 7]: all world participants
         if self.uncertainty:
             others = self._inflate_others(others, self.others_cov[:, None])
         plan0 = plan(ego0, goal_from_action(action0, ego0, spec))
@@ -271,11 +279,11 @@ class TargetBuilder:
             egos = th.cat([ego0[:, None], advance(ego0[:, None], p, taus)], dim=1)  # [B, H'+1, 9]
             if self.uncertainty:
                 egos = self._inflate_ego(egos, self.ego_cov)
-            return others, egos, features(egos[:, h], others[:, h], mask, road, spec)
+            return others, egos, observe(egos[:, h], others[:, h], mask, road, spec)
         ego1 = advance(ego0, plan0, dt)
         seen0 = self._inflate_ego(ego0, self.ego_cov[0]) if self.uncertainty else ego0
         seen1 = self._inflate_ego(ego1, self.ego_cov[1]) if self.uncertainty else ego1
-        obs1 = features(seen1, others[:, 1], mask, road, spec)
+        obs1 = observe(seen1, others[:, 1], mask, road, spec)
         bi = batch_innermost
         return others, bi(others), bi(mask), bi(road), plan0, ego1, seen0, seen1, obs1
 
@@ -305,7 +313,7 @@ class TargetBuilder:
         """Follow plan ``p`` made at ``ego_j`` for ``tau`` seconds: ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
         ego_next = advance(ego_j, p, tau)
         seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
-        return ego_next, seen, features(seen, others_next, mask, road, self.spec)
+        return ego_next, seen, observe(seen, others_next, mask, road, self.spec)
 
     def _epilogue(self, actor, critic, obs_h, egos, others, mask, road, r0, done):
         """Bootstrap value, predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, terminals."""

@@ -5,7 +5,7 @@ numpy arrays (batch of one), the learner with torch tensors (batch x horizon).
 """
 
 from sb3_irp.world.collision import boxes_overlap, ego_collides
-from sb3_irp.world.features import features
+from sb3_irp.world.features import features, observe, observe_slots
 from sb3_irp.world.layout import WorldSpec
 from sb3_irp.world.planner import Plan, action_from_goal, advance, evaluate, goal_from_action, plan, quintic_coefficients
 from sb3_irp.world.reward import is_offroad, reward
@@ -26,6 +26,8 @@ __all__ = [
     "inflate_size",
     "inflate_world",
     "is_offroad",
+    "observe",
+    "observe_slots",
     "plan",
     "propagate_covariance",
     "quintic_coefficients",

@@ -17,7 +17,7 @@ import numpy as np
 EGO_S, EGO_D, EGO_D_DOT, EGO_D_DDOT, EGO_S_DOT, EGO_S_DDOT, EGO_HEADING, EGO_LENGTH, EGO_WIDTH = range(9)
 EGO_DIM = 9
 
-# --- other participant vector ``[..., K, (H+1), OTHER_DIM]`` -------------------------------------
+# --- other participant vector ``[..., N, (H+1), OTHER_DIM]`` (world), ``[..., K, OTHER_DIM]`` (observed slots)
 OTH_S, OTH_D, OTH_HEADING, OTH_LENGTH, OTH_WIDTH, OTH_V_S, OTH_V_D = range(7)
 OTHER_DIM = 7
 
@@ -164,8 +164,14 @@ class WorldSpec:
     """
 
     dt: float = 0.1
+    #: ``K``: observation slots (the nearest ``K`` participants in sensor range, see ``sb3_irp.world.features``)
     max_others: int = 5
     prediction_steps: int = 30
+    #: ``N``: participant slots of the world (``info["world"]["others"]`` is ``[N, H+1, 7]``), ``>= max_others``;
+    #: ``None``: ``max_others``. The envs use the scenario's largest participant count.
+    world_slots: int | None = None
+    #: m: a participant is observed when its centre is within this distance of the ego's centre
+    sensor_range: float = 100.0
     success_lateral_tolerance: float = 1.5
     reward: RewardWeights = field(default_factory=RewardWeights)
     actions: ActionRanges = field(default_factory=ActionRanges)
@@ -173,6 +179,15 @@ class WorldSpec:
     uncertainty: UncertaintyModel = field(default_factory=UncertaintyModel)
     #: whether the observation carries Minkowski-inflated sizes (IRP+UP); set by env config
     inflate_observation: bool = False
+
+    def __post_init__(self) -> None:
+        if self.world_slots is None:
+            self.world_slots = self.max_others
+        if not int(self.world_slots) >= int(self.max_others) >= 1:
+            raise ValueError(f"WorldSpec needs world_slots >= max_others >= 1, got {self.world_slots} and {self.max_others}")
+        self.world_slots = int(self.world_slots)
+        if not float(self.sensor_range) > 0.0:
+            raise ValueError(f"WorldSpec.sensor_range must be > 0 m, got {self.sensor_range!r}")
 
     @property
     def obs_dim(self) -> int:
