@@ -322,8 +322,8 @@ def test_observe_equals_env_observation_for_shuffled_slots_and_at_the_sensor_ran
         np.testing.assert_allclose(obs, reference_observation(w, spec), atol=1e-5)
         for _ in range(3):
             perm = rng.permutation(spec.world_slots)
-            shuffled = dict(w, others=w["others"][perm], mask=w["mask"][perm])
-            np.testing.assert_array_equal(observe(shuffled["ego"], shuffled["others"][:, 0], shuffled["mask"], w["road"], spec), obs)
+            shuffled = observe(w["ego"], w["others"][perm, 0], w["mask"][perm], w["road"], spec)
+            np.testing.assert_array_equal(shuffled, obs)
         # the env's own participant order does not matter either
         env._others = [env._others[i] for i in rng.permutation(n)]
         env._perceive()

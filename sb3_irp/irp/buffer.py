@@ -3,7 +3,8 @@
 Besides SB3's arrays it keeps, per transition ``t`` and env ``e``, the world of ``s_t``:
 ``ego [B, E, 9]``, ``others [B, E, N, H+1, 7]`` (the predictions made at ``t`` of all ``N = world_slots``
 participants, in the env's fixed participant order), ``mask [B, E, N]`` and ``road [B, E, 6]`` (``B`` the
-buffer size). Observations of the world are rebuilt with :func:`sb3_irp.world.observe`. The infos SB3 hands to :meth:`add` describe ``s_{t+1}``, so the world of ``s_t``
+buffer size). Observations of the world are rebuilt with :func:`sb3_irp.world.observe`. The infos SB3
+hands to :meth:`add` describe ``s_{t+1}``, so the world of ``s_t``
 comes from the algorithm: :class:`sb3_irp.IRP` sets :attr:`WorldReplayBuffer.pending_world` (the world
 of its ``_last_obs``) right before SB3's ``_store_transition`` calls :meth:`add`; a direct caller may
 pass ``world=`` instead.

@@ -346,7 +346,8 @@ class IRP(DDPG):
         if not err <= 1e-3:
             raise ValueError(
                 f"The env's observation differs from f(info['world']) by {err:.3g}: IRP rebuilds observations with f, "
-                "so the env must emit obs = sb3_irp.world.observe(world at step 0) (inflated iff world_spec.inflate_observation)."
+                "so the env must emit obs = sb3_irp.world.observe(world at step 0) "
+                "(inflated iff world_spec.inflate_observation)."
             )
 
     def _setup_learn(

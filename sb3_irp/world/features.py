@@ -28,7 +28,6 @@ the arrays hold: Minkowski-inflated sizes when the caller inflated them (IRP+UP)
 from __future__ import annotations
 
 from sb3_irp.world._xp import Array, namespace, stack_fields
-from sb3_irp.world.uncertainty import inflate_ego, inflate_others
 from sb3_irp.world.layout import (
     EGO_D,
     EGO_D_DDOT,
@@ -51,6 +50,7 @@ from sb3_irp.world.layout import (
     ROAD_SPEED_LIMIT,
     WorldSpec,
 )
+from sb3_irp.world.uncertainty import inflate_ego, inflate_others
 
 
 def observe_slots(ego: Array, others: Array, mask: Array, spec: WorldSpec) -> tuple[Array, Array]:
