@@ -8,13 +8,14 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+import world_reference
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from shapely.geometry import Polygon
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import envs
 from envs.vehicles import EgoVehicle, ParkedVehicle, RandomLaneChangeVehicle, lane_changes_per_minute
-from sb3_irp.world import advance, features, goal_from_action, inflate_world, observe, plan, reward
+from sb3_irp.world import advance, goal_from_action, observe, plan, reward
 from sb3_irp.world import layout as L
 
 IDS = list(envs.ENV_IDS)
@@ -240,21 +241,11 @@ def test_oracle_sees_the_true_future():
     assert checked >= 3
 
 
-def reference_observation(world: dict, spec, step: int = 0) -> np.ndarray:
-    """Slow obvious ``f`` of a world at one step: sort the present participants within the sensor range by
-    distance (Python's stable ``sorted``), keep the first K, inflate (UP), scale."""
-    ego, others, mask, road = (np.asarray(world[k], dtype=np.float64) for k in ("ego", "others", "mask", "road"))
-    others = others[:, step]
-    dist = [math.hypot(o[L.OTH_S] - ego[L.EGO_S], o[L.OTH_D] - ego[L.EGO_D]) for o in others]
-    order = sorted((i for i in range(len(mask)) if mask[i] > 0.5 and dist[i] <= spec.sensor_range), key=lambda i: dist[i])
-    slots = np.zeros((spec.max_others, L.OTHER_DIM))
-    present = np.zeros(spec.max_others)
-    for k, i in enumerate(order[: spec.max_others]):
-        slots[k], present[k] = others[i], 1.0
-    if spec.inflate_observation:
-        ego_cov, others_cov = spec.covariances()
-        ego, slots = inflate_world(ego, slots, ego_cov[step], others_cov[step], spec.uncertainty.k_sigma)
-    return features(ego, slots, present, road, spec)
+def reference_observation(world: dict, spec) -> np.ndarray:
+    """The slow reference ``f`` of a world's step 0 (covariances of step 0)."""
+    ego_cov, others_cov = spec.covariances()
+    w, covs = world, (ego_cov[0], others_cov[0])
+    return world_reference.reference_observation(w["ego"], w["others"][:, 0], w["mask"], w["road"], spec, *covs)[0]
 
 
 @pytest.mark.parametrize("uncertainty", [False, True])

@@ -10,6 +10,7 @@ import numpy.polynomial.polynomial as P
 import pytest
 import torch
 from shapely.geometry import Polygon
+from world_reference import reference_observation
 
 from sb3_irp.world import (
     action_from_goal,
@@ -19,6 +20,7 @@ from sb3_irp.world import (
     features,
     goal_from_action,
     inflate_size,
+    observe,
     plan,
     reward,
 )
@@ -268,6 +270,55 @@ def test_features_match_reference_and_backends():
     others1[0, 0, [L.OTH_S, L.OTH_D]] = ego1[0, [L.EGO_S, L.EGO_D]]
     mask1[0, 0] = 1
     assert not np.allclose(empty, features(ego1, others1, mask1, road1, SPEC))
+
+
+@pytest.mark.parametrize("inflate", [False, True])
+def test_observe_matches_slow_reference_batched_and_compiled(inflate):
+    """``observe`` (the one ``f``) on a batch x horizon of worlds with 8 participant slots, K = 3, a 25 m
+    sensor range, present participants in random slots: numpy and torch (eager and compiled) equal the
+    per-sample reference (``sorted`` by distance); the batch holds dropped participants (range and K),
+    exact ties (broken by participant order) and centres at exactly ``sensor_range``."""
+    spec = WorldSpec(max_others=3, world_slots=8, sensor_range=25.0, inflate_observation=inflate)
+    rng = np.random.default_rng(7)
+    b, h, n = 16, 4, 8
+    ego, others, mask, road = random_scene(rng, b * h, k=n)
+    ego, others, mask, road = (x.reshape(b, h, *x.shape[1:]) for x in (ego, others, mask, road))
+    others[0, 0, 1] = others[0, 0, 5] = others[0, 0, 0] + 1.0  # a tie, nearest to the ego: slot 1 sorts first
+    others[0, 0, [1, 5], L.OTH_S] = ego[0, 0, L.EGO_S] + 1.0
+    others[0, 0, [1, 5], L.OTH_D] = ego[0, 0, L.EGO_D] + 3.5
+    mask[0, 0, [1, 5]] = 1.0
+    mask[1, 0] = 0.0  # two participants: one exactly at the range, one 1 um beyond it
+    ego[1, 0, [L.EGO_S, L.EGO_D]] = [100.0, 0.5]  # exact differences
+    others[1, 0, 2, [L.OTH_S, L.OTH_D]] = ego[1, 0, [L.EGO_S, L.EGO_D]] + [25.0, 0.0]
+    others[1, 0, 3, [L.OTH_S, L.OTH_D]] = ego[1, 0, [L.EGO_S, L.EGO_D]] + [0.0, -25.000001]
+    mask[1, 0, [2, 3]] = 1.0
+    ego_cov, others_cov = (c[:h, :2, :2] for c in spec.covariances())
+    ego_c, others_c = ego_cov[None], others_cov[None, :, None]  # per step, broadcast over batch (and slots)
+    got = observe(ego, others, mask, road, spec, ego_c, others_c)
+    assert got.shape == (b, h, spec.obs_dim)
+    dropped = 0
+    for i in range(b):
+        for k in range(h):
+            world = (ego[i, k], others[i, k], mask[i, k], road[i, k])
+            ref, order = reference_observation(*world, spec, ego_cov[k], others_cov[k])
+            np.testing.assert_allclose(got[i, k], ref, atol=1e-12, err_msg=f"{i} {k}")
+            dropped += int(mask[i, k].sum()) - len(order)
+    assert dropped > 20
+    _, order = reference_observation(ego[0, 0], others[0, 0], mask[0, 0], road[0, 0], spec)
+    assert order[:2] == [1, 5]  # the tie
+    assert reference_observation(ego[1, 0], others[1, 0], mask[1, 0], road[1, 0], spec)[1] == [2]
+    args = [torch.as_tensor(x) for x in (ego, others, mask, road, ego_c, others_c)]
+    t = observe(*args[:4], spec, *args[4:])
+    np.testing.assert_allclose(t.numpy(), got, atol=1e-12)
+    compiled = torch.compile(lambda *a: observe(*a[:4], spec, *a[4:]), dynamic=False)
+    np.testing.assert_allclose(compiled(*args).numpy(), got, atol=1e-12)
+    # the slot order of the world does not matter
+    perm = rng.permutation(n)
+    perm_args = (ego, others[:, :, perm], mask[:, :, perm], road, spec, ego_c, others_c)
+    shuffled = observe(*perm_args)
+    unique = np.ones(b, dtype=bool)
+    unique[0] = False  # the tie is broken by participant order
+    np.testing.assert_allclose(shuffled[unique], got[unique], atol=1e-12)
 
 
 def test_reward_matches_loop_reference():
