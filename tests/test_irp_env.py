@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 
 import numpy as np
@@ -12,13 +13,14 @@ envs = pytest.importorskip("envs")
 gym = pytest.importorskip("gymnasium")
 
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+from world_reference import reference_observation  # noqa: E402
 
 from sb3_irp import IRP  # noqa: E402
 from sb3_irp.irp.buffer import WorldReplayBufferSamples  # noqa: E402
 from sb3_irp.irp.irp import world_features  # noqa: E402
 from sb3_irp.irp.targets import TargetBuilder  # noqa: E402
 from sb3_irp.world import action_from_goal, goal_from_action  # noqa: E402
-from sb3_irp.world.layout import G_T  # noqa: E402
+from sb3_irp.world.layout import EGO_D, EGO_S, G_T, OTH_D, OTH_S  # noqa: E402
 
 th.set_num_threads(1)
 ZERO = {"position": 0.0, "heading": 0.0, "velocity": 0.0}
@@ -107,6 +109,7 @@ def test_rp_target_equals_rewards_paid_open_loop(seed, crash):
             q = float(model.critic_target(o, model.actor_target(o))[0])
         np.testing.assert_allclose(float(out.bootstrap[0]), gamma**h * q, atol=1e-5)
         np.testing.assert_allclose(float(out.target[0, 0]), discounted + gamma**h * q, atol=3e-5)
+        np.testing.assert_allclose(out.obs_h[0].numpy(), obs, atol=1e-4)  # the env's observation after the plan
     else:
         assert float(out.bootstrap[0]) == 0.0 and paid[-1] < -4.0  # the collision penalty was paid and predicted
 
@@ -172,6 +175,105 @@ def test_irp_target_equals_rewards_paid_in_closed_loop(seed, crash):
         np.testing.assert_allclose(out.ego_h[0].numpy(), info["world"]["ego"], atol=1e-3)
     # and RP, which keeps a_0's plan, predicts a different trajectory than the closed loop ran
     assert abs(float(rp.target[0, 0]) - float(out.target[0, 0])) > 1e-3
+
+
+def _observed(world, spec) -> tuple[list[int], set[int]]:
+    """The participants the observation of ``world`` (step 0) holds, in slot order, and those in sensor range."""
+    w = world
+    order = reference_observation(w["ego"], w["others"][:, 0], w["mask"], w["road"], spec)[1]
+    dist = np.hypot(w["others"][:, 0, OTH_S] - w["ego"][EGO_S], w["others"][:, 0, OTH_D] - w["ego"][EGO_D])
+    return order, {int(i) for i in np.flatnonzero((w["mask"] > 0.5) & (dist <= spec.sensor_range))}
+
+
+def _closed_loop(env, a0, pi, h: int, gamma: float):
+    """Drive a deep copy of ``env`` with ``a0``, then ``pi`` (closed loop) for ``h`` steps: the discounted rewards
+    paid (and ``gamma^h Q'`` of the last observation unless it terminated), the realized others
+    ``[N, h+1, 7]`` in world slot order, and the observed participants of each step."""
+    sim = copy.deepcopy(env)
+    spec = sim.world_spec
+    n = len(sim._others)
+    realized = [sim._true_others()]
+    orders = [_observed(sim._world, spec)]
+    ret, action, obs, ended, r0 = 0.0, a0, None, False, None
+    for k in range(h):
+        obs, r, terminated, _, info = sim.step(action)  # truncation (goal, time limit) ignored: the road goes on
+        ret += gamma**k * r
+        r0 = r if r0 is None else r0
+        realized.append(sim._true_others())
+        if terminated:
+            ended = True
+            break
+        orders.append(_observed(info["world"], spec))
+        action = pi(obs)
+    others = np.zeros((spec.world_slots, h + 1, 7), dtype=np.float32)
+    steps = np.stack(realized, axis=1)  # [n, k+1, 7]
+    others[:n, : steps.shape[1]] = steps
+    others[:n, steps.shape[1] :] = steps[:, -1:]  # after a termination: never looked at
+    return ret, r0, obs, ended, others, orders
+
+
+@pytest.mark.parametrize("env_id", list(envs.ENV_IDS))
+def test_irp_target_equals_closed_loop_return_with_reorders_and_range_crossings(env_id):
+    """Perfect tracking, no noise, the realized future of the others substituted for the prediction (exact for
+    reactive traffic too): the IRP target of ``(s_t, a_t)`` is the return of ``a_t`` then the target actor, closed
+    loop, in a deep copy of the env, to 1e-4, on transitions whose observations reorder their slots and whose
+    participants cross the (shortened, 30 m) sensor range within the horizon (asserted): the learner's
+    observation of a predicted step is the env's."""
+    config = {**EXACT, "sensor_range": 30.0, "predictor": "constant_velocity"}
+    env = gym.make(env_id, config=config).unwrapped
+    spec = env.world_spec
+    h, gamma = 30, 0.97
+    model = IRP(
+        "MlpPolicy",
+        make_vec_env(env_id, 1, env_kwargs=dict(config=config)),
+        prediction="irp",
+        gamma=gamma,
+        buffer_size=1,
+        compile_targets=False,
+        policy_kwargs=dict(net_arch=[32, 32]),
+        seed=0,
+    )
+
+    def pi(o) -> np.ndarray:
+        with th.no_grad():
+            return model.actor_target(th.as_tensor(o, dtype=th.float32)[None])[0].numpy()
+
+    rng = np.random.default_rng(0)
+    rows, expected, reordered, crossed = [], [], 0, 0
+    for seed in range(3):
+        obs, info = env.reset(seed=seed)
+        for t in range(60):
+            a = np.array([rng.uniform(-1, 1), rng.uniform(-0.3, 0.3), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)])
+            a = a.astype(np.float32)
+            if t % 4 == 0:
+                ret, r0, obs_h, ended, others, orders = _closed_loop(env, a, pi, h, gamma)
+                if not ended:
+                    with th.no_grad():
+                        o = th.as_tensor(obs_h)[None]
+                        ret += gamma**h * float(model.critic_target(o, model.actor_target(o))[0])
+                rows.append((info["world"], others, a, r0))
+                expected.append(ret)
+                reordered += any(order != orders[0][0] for order, _ in orders)
+                crossed += any(seen != orders[0][1] for _, seen in orders)
+            obs, _, terminated, truncated, info = env.step(a)
+            if terminated or truncated:
+                break
+    assert reordered >= 2 and crossed >= 2, (reordered, crossed)
+
+    def stack(key):
+        return th.as_tensor(np.stack([row[0][key] for row in rows]))
+
+    b = len(rows)
+    obs0 = th.as_tensor(np.stack([world_features(row[0], spec) for row in rows]))
+    actions, rewards = th.as_tensor(np.stack([row[2] for row in rows])), th.tensor([[row[3]] for row in rows])
+    samples = WorldReplayBufferSamples(
+        obs0, actions, obs0, th.zeros(b, 1), rewards, None,
+        stack("ego"), th.as_tensor(np.stack([row[1] for row in rows])), stack("mask"), stack("road"),
+    )  # fmt: skip
+    with th.no_grad():
+        out = TargetBuilder(spec, gamma, "irp", False, h)(samples, model.actor_target, model.critic_target)
+    np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(expected), atol=1e-4)
+    assert b >= 30
 
 
 def test_irp_learns_on_real_env_and_buffer_is_aligned():

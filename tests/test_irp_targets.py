@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import torch as th
 from filterpy.kalman import KalmanFilter
+from world_reference import reference_observation
 
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
 from sb3_irp.irp.fake import random_worlds
 from sb3_irp.irp.targets import TargetBuilder
-from sb3_irp.world import advance, features, goal_from_action, inflate_size, inflate_world, plan, reward
+from sb3_irp.world import advance, goal_from_action, inflate_size, inflate_world, plan, reward
 from sb3_irp.world.layout import WorldSpec, process_noise, transition_matrix
 
 th.set_num_threads(1)
@@ -88,12 +89,15 @@ def reference_target(
     replan_steps=1,
     value_max=float("inf"),
     value_min=-float("inf"),
+    orders=None,
 ):
     """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
     with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans; the
-    bootstrap value is ``max(min(Q', value_max), value_min)``)."""
+    bootstrap value is ``max(min(Q', value_max), value_min)``). Observations of predicted step ``k`` by
+    the slow reference ``f`` (sorted by distance at ``k``); ``orders``, a list, receives the participants
+    each observation fed to a network holds (slot order)."""
     ego0 = samples.ego[i].numpy()
-    others = samples.others[i].numpy()  # [K, H+1, 7]
+    others = samples.others[i].numpy()  # [N, H+1, 7]
     mask = samples.mask[i].numpy()
     road = samples.road[i].numpy()
     a0 = samples.actions[i].numpy()
@@ -110,6 +114,12 @@ def reference_target(
         if uncertainty:
             return inflate_world(ego, oth, ego_cov[k], others_cov[k], k_sigma)
         return ego, oth
+
+    def f(ego, oth):
+        obs, order = reference_observation(ego, oth, mask, road, spec)
+        if orders is not None:
+            orders.append(order)
+        return obs
 
     def pi(obs):
         with th.no_grad():
@@ -132,7 +142,7 @@ def reference_target(
         for k in range(1, h):
             if since == replan_steps:
                 e_seen, o_seen = seen(ego, k)
-                a = pi(features(e_seen, o_seen, mask, road, spec))
+                a = pi(f(e_seen, o_seen))
                 p, start, since = plan(ego, goal_from_action(a, ego, spec)), ego, 0
             since += 1
             ego = advance(start, p, np.float64(since * dt))
@@ -145,7 +155,13 @@ def reference_target(
         if collided or offroad:
             return y
     e_seen, o_seen = seen(egos[h], h)
-    return y + gamma**h * q(features(e_seen, o_seen, mask, road, spec))
+    return y + gamma**h * q(f(e_seen, o_seen))
+
+
+def _observed_at(samples, i, spec, k) -> list[int]:
+    """The participants the (real) observation of sample ``i``'s world at ``t`` holds."""
+    w = [x[i].numpy() for x in (samples.ego, samples.others, samples.mask, samples.road)]
+    return reference_observation(w[0], w[1][:, k], w[2], w[3], spec)[1]
 
 
 @pytest.mark.parametrize(
@@ -163,15 +179,23 @@ def reference_target(
     ],
 )
 def test_batched_targets_match_reference(prediction, uncertainty, h, c):
-    spec = WorldSpec(inflate_observation=uncertainty)
+    """6 participant slots, K = 3 observed, 25 m sensor range: the observations of predicted steps
+    reorder and drop participants (asserted), as the env's observations would."""
+    spec = WorldSpec(max_others=3, world_slots=6, sensor_range=25.0, inflate_observation=uncertainty)
     actor, critic = make_nets(spec)
     samples = make_samples(spec, 48, seed=1)
     builder = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, dtype=th.float64, replan_steps=c)
     with th.no_grad():
         out = builder(samples, actor, critic)
-    ref = np.array(
-        [reference_target(samples, i, actor, critic, spec, GAMMA, prediction, uncertainty, h, c) for i in range(48)]
-    )
+    ref, changed = [], 0
+    for i in range(48):
+        orders = []
+        ref.append(reference_target(samples, i, actor, critic, spec, GAMMA, prediction, uncertainty, h, c, orders=orders))
+        seen0 = _observed_at(samples, i, spec, 0)
+        changed += any(order != seen0 for order in orders)
+    ref = np.array(ref)
+    if h >= 20:
+        assert changed >= 5  # observations at predicted steps differ from the slots of t
     np.testing.assert_allclose(out.target[:, 0].numpy(), ref, rtol=1e-5, atol=1e-5)
     # the decomposition adds up, terminals are r_t
     total = samples.rewards[:, 0] + out.predicted_return + out.bootstrap
@@ -186,8 +210,8 @@ def test_batched_targets_match_reference(prediction, uncertainty, h, c):
 @pytest.mark.parametrize("prediction", ["rp", "irp"])
 def test_clipped_bootstrap_matches_reference(prediction):
     """``value_max`` / ``value_min`` clip ``Q'(o_H', .)`` from above / below: set at the quartiles of the
-    batch's bootstrap values, the batched targets equal the reference's ``clip(Q', value_min, value_max)``
-    and ``clipped`` flags exactly those outside; each bound alone clips only its side."""
+    batch's bootstrap values (between two of them), the batched targets equal the reference's
+    ``clip(Q', value_min, value_max)`` and ``clipped`` flags exactly those outside; each bound alone clips only its side."""
     spec = WorldSpec()
     actor, critic = make_nets(spec)
     samples = make_samples(spec, 48, seed=2)
@@ -196,7 +220,9 @@ def test_clipped_bootstrap_matches_reference(prediction):
         free = TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64)(samples, actor, critic)
         q_h = free.bootstrap / GAMMA**h
         alive = free.bootstrap != 0
-        value_min, value_max = (float(v) for v in th.quantile(q_h[alive], th.tensor([0.25, 0.75], dtype=q_h.dtype)))
+        # midway between neighbouring values near the quartiles: no value lies on a bound (rounding of q_h)
+        v, j = th.sort(q_h[alive]).values, int(alive.sum()) // 4
+        value_min, value_max = float(v[j] + v[j + 1]) / 2, float(v[-j - 1] + v[-j - 2]) / 2
 
         def clipped(**bounds):
             return TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64, **bounds)(samples, actor, critic)
