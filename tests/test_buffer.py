@@ -171,3 +171,39 @@ def test_sb3_fields_equal_replay_buffer_samples():
     theirs = ReplayBuffer._get_samples(buf, inds)
     for a, b in zip(ours[:5], theirs[:5], strict=True):
         assert a.dtype == b.dtype and th.equal(a, b)
+
+
+def test_world_of_all_participants_save_load_and_former_name(tmp_path):
+    """Worlds with N = 6 participant slots and K = 3 observed (40 m range): the buffer stores all N, the
+    observations are rebuilt from them, save/load round-trips, and ``max_others`` (the former name of
+    ``world_slots``, in older pickles and saved kwargs) still loads."""
+    spec = WorldSpec(max_others=3, world_slots=6, sensor_range=40.0, prediction_steps=10)
+
+    def make_model():
+        env = DummyVecEnv([lambda: FakeWorldEnv(spec, max_steps=12, n_others=(2, 6))])
+        kwargs = dict(horizon=0.5, buffer_size=200, learning_starts=10_000, policy_kwargs=dict(net_arch=[16]))
+        return IRP("MlpPolicy", env, seed=0, compile_targets=False, **kwargs)
+
+    model = make_model()
+    model.learn(60)
+    buf = model.replay_buffer
+    assert buf.world_slots == 6 and buf.world_others.shape[2:] == (6, 11, 7)
+    n = assert_aligned(buf, spec)
+    present = buf.world_mask[:n, 0].sum(axis=-1)
+    observed = buf.observations[:n, 0, 11 + 7 :: 8].sum(axis=-1)
+    assert np.all(observed <= np.minimum(present, 3)) and np.any(observed < present)
+    path = tmp_path / "buffer.pkl"
+    model.save_replay_buffer(path)
+    other = make_model()
+    other.load_replay_buffer(path)
+    for name in ("observations", "world_ego", "world_others", "world_mask", "world_road"):
+        np.testing.assert_array_equal(getattr(buf, name), getattr(other.replay_buffer, name))
+    state = dict(buf.__dict__)
+    state["max_others"] = state.pop("world_slots")
+    old = WorldReplayBuffer.__new__(WorldReplayBuffer)
+    old.__setstate__(state)
+    assert old.world_slots == 6
+    obs_space, act_space = model.observation_space, model.action_space
+    assert WorldReplayBuffer(4, obs_space, act_space, max_others=6, prediction_steps=10).world_slots == 6
+    with pytest.raises(ValueError, match="disagree"):
+        WorldReplayBuffer(4, obs_space, act_space, world_slots=5, max_others=6)

@@ -69,8 +69,8 @@ def world_features(world: dict[str, np.ndarray], spec: WorldSpec) -> np.ndarray:
     of step 0 with the step-0 covariances (used iff ``spec.inflate_observation``), in the world's dtype
     (float32 for an env's world: the env's own computation, bit for bit)."""
     ego, others, mask, road = (np.asarray(world[k]) for k in WORLD_KEYS)
-    ego_cov, others_cov = spec.covariances()
-    return observe(ego, others[..., 0, :], mask, road, spec, ego_cov[0], others_cov[0])
+    covs = [c[0] for c in spec.covariances()] if spec.inflate_observation else [None, None]
+    return observe(ego, others[..., 0, :], mask, road, spec, *covs)
 
 
 class IRP(DDPG):
