@@ -127,8 +127,10 @@ def irp_default_config() -> dict[str, Any]:
     that a traffic participant starts a (safe) random lane change at each 1 s decision.
     ``spawn_lateral_deviation`` (m), ``spawn_heading_deviation`` (rad), ``spawn_speed`` (m/s): the
     ego's spawn ranges (paper: +-1.5 m, +-20 deg, 5-15 km/h).
-    ``max_others`` (K slots), ``prediction_steps`` (H), ``predictor`` (``"constant_velocity"``,
-    ``"lane_following"`` or ``"oracle"``), ``sensor_range`` (m).
+    ``max_others`` (K observed slots), ``prediction_steps`` (H), ``predictor`` (``"constant_velocity"``,
+    ``"lane_following"`` or ``"oracle"``), ``sensor_range`` (m, centre to centre; applied by
+    :func:`sb3_irp.world.observe`). The world holds every participant: ``world_slots =
+    max(max_others, obstacles_count + traffic_count)`` slots.
     ``perfect_tracking``: place the ego exactly on the plan (no tracker, no actuation noise).
     ``replan_from`` (tracked mode): where each new plan starts. ``"perceived"``: perceived ``s, d,
     s_dot, d_dot``, accelerations from the previous plan at ``dt``. ``"perceived_position"``
