@@ -125,13 +125,13 @@ def test_lazy_allocation_and_bytes_per_transition():
     spec = WorldSpec()  # K = 5, H = 30
     obs_space = spaces.Box(-5, 5, (spec.obs_dim,), dtype=np.float32)
     act_space = spaces.Box(-1, 1, (4,), dtype=np.float32)
-    buf = WorldReplayBuffer(10_000_000, obs_space, act_space, n_envs=2, max_others=5, prediction_steps=30)
+    buf = WorldReplayBuffer(10_000_000, obs_space, act_space, n_envs=2, world_slots=5, prediction_steps=30)
     assert "observations" not in buf.__dict__ and "world_others" not in buf.__dict__
     bpt = buf.bytes_per_transition()
     assert bpt["sb3"] == 2 * 51 * 4 + 4 * 4 + 12  # obs and next_obs (11 + 5 * 8 features), action, reward, done, timeout
     assert bpt["world"] == (9 + 5 * 31 * 7 + 5 + 6) * 4
     assert bpt["total"] == bpt["sb3"] + bpt["world"]
-    small = WorldReplayBuffer(4, obs_space, act_space, n_envs=2, max_others=5, prediction_steps=30)
+    small = WorldReplayBuffer(4, obs_space, act_space, n_envs=2, world_slots=5, prediction_steps=30)
     w = random_worlds(2, spec, np.random.default_rng(0))
     obs = world_features(w, spec).astype(np.float32)
     small.add(obs, obs, np.zeros((2, 4)), np.zeros(2), np.zeros(2), [{}, {}], world=w)
@@ -152,9 +152,9 @@ def test_buffer_errors():
     w = random_worlds(1, spec, np.random.default_rng(0))
     with pytest.raises(KeyError, match="lacks"):
         buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world={"ego": w["ego"]})
-    buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world=w)  # infers K=3, H=10
+    buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world=w)  # infers N=3, H=10
     bad = dict(w, others=np.zeros((1, 3, 8, 7), dtype=np.float32))
-    with pytest.raises(ValueError, match="K=3, H=7"):
+    with pytest.raises(ValueError, match="N=3, H=7"):
         buf.add(obs, obs, np.zeros((1, 4)), np.zeros(1), np.zeros(1), [{}], world=bad)
 
 
@@ -171,3 +171,39 @@ def test_sb3_fields_equal_replay_buffer_samples():
     theirs = ReplayBuffer._get_samples(buf, inds)
     for a, b in zip(ours[:5], theirs[:5], strict=True):
         assert a.dtype == b.dtype and th.equal(a, b)
+
+
+def test_world_of_all_participants_save_load_and_former_name(tmp_path):
+    """Worlds with N = 6 participant slots and K = 3 observed (40 m range): the buffer stores all N, the
+    observations are rebuilt from them, save/load round-trips, and ``max_others`` (the former name of
+    ``world_slots``, in older pickles and saved kwargs) still loads."""
+    spec = WorldSpec(max_others=3, world_slots=6, sensor_range=40.0, prediction_steps=10)
+
+    def make_model():
+        env = DummyVecEnv([lambda: FakeWorldEnv(spec, max_steps=12, n_others=(2, 6))])
+        kwargs = dict(horizon=0.5, buffer_size=200, learning_starts=10_000, policy_kwargs=dict(net_arch=[16]))
+        return IRP("MlpPolicy", env, seed=0, compile_targets=False, **kwargs)
+
+    model = make_model()
+    model.learn(60)
+    buf = model.replay_buffer
+    assert buf.world_slots == 6 and buf.world_others.shape[2:] == (6, 11, 7)
+    n = assert_aligned(buf, spec)
+    present = buf.world_mask[:n, 0].sum(axis=-1)
+    observed = buf.observations[:n, 0, 11 + 7 :: 8].sum(axis=-1)
+    assert np.all(observed <= np.minimum(present, 3)) and np.any(observed < present)
+    path = tmp_path / "buffer.pkl"
+    model.save_replay_buffer(path)
+    other = make_model()
+    other.load_replay_buffer(path)
+    for name in ("observations", "world_ego", "world_others", "world_mask", "world_road"):
+        np.testing.assert_array_equal(getattr(buf, name), getattr(other.replay_buffer, name))
+    state = dict(buf.__dict__)
+    state["max_others"] = state.pop("world_slots")
+    old = WorldReplayBuffer.__new__(WorldReplayBuffer)
+    old.__setstate__(state)
+    assert old.world_slots == 6
+    obs_space, act_space = model.observation_space, model.action_space
+    assert WorldReplayBuffer(4, obs_space, act_space, max_others=6, prediction_steps=10).world_slots == 6
+    with pytest.raises(ValueError, match="disagree"):
+        WorldReplayBuffer(4, obs_space, act_space, world_slots=5, max_others=6)
