@@ -368,12 +368,12 @@ class IRP(DDPG):
         if not isinstance(buffer, WorldReplayBuffer):
             raise InputError(f"{where} holds a {type(buffer).__name__}; IRP needs a WorldReplayBuffer saved by an IRP model")
         if self._world_spec is not None:
-            want = (self._world_spec.max_others, self._world_spec.prediction_steps)
-            got = (buffer.max_others, buffer.prediction_steps)
+            want = (self._world_spec.world_slots, self._world_spec.prediction_steps)
+            got = (buffer.world_slots, buffer.prediction_steps)
             if None not in got and got != want:
                 raise InputError(
-                    f"{where}: the buffer stores K={got[0]} others over H={got[1]} steps, "
-                    f"the model's env K={want[0]}, H={want[1]}"
+                    f"{where}: the buffer stores N={got[0]} participants over H={got[1]} steps, "
+                    f"the model's env N={want[0]}, H={want[1]}"
                 )
 
     # ------------------------------------------------------------------ world bookkeeping
