@@ -54,9 +54,7 @@ oracle predictor replay the traffic's random decisions exactly on a copy of the 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
-import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -64,9 +62,10 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
-from envs import predictors
+from envs import predictors, spawning
+from envs.config import _err, irp_default_config, validate_config
 from envs.rendering import IRPViewer
-from envs.vehicles import LANE_WIDTH, EgoVehicle, ParkedVehicle, RandomLaneChangeVehicle, StraightRoad
+from envs.vehicles import LANE_WIDTH, EgoVehicle, RandomLaneChangeVehicle, StraightRoad
 from sb3_irp.world import advance, evaluate, features, goal_from_action, inflate_world, plan, reward
 from sb3_irp.world.layout import (
     EGO_D,
@@ -91,213 +90,8 @@ from sb3_irp.world.layout import (
     WorldSpec,
 )
 
-DEG = math.pi / 180.0
-KMH = 1.0 / 3.6
-
-PREDICTORS = ("constant_velocity", "lane_following", "oracle")
-
-
-# ---------------------------------------------------------------------------------------------------
-# configuration
-# ---------------------------------------------------------------------------------------------------
-def irp_default_config() -> dict[str, Any]:
-    """The IRP-specific configuration keys and their defaults (SI units: m, s, m/s, rad).
-
-    ``action``: ``"goal"`` (trajectory goal in ``[-1, 1]^4``) or ``"control"`` (``[-1, 1]^2`` ->
-    acceleration, steering; baseline 1).
-    ``simulation_frequency`` / ``policy_frequency`` (Hz): bicycle integration and decision rates; the
-    policy step ``dt = 1 / policy_frequency`` is the world model's ``dt``.
-    ``duration`` (s): time limit (truncation, failure).
-    ``lanes_count``, ``road_length`` (m), ``speed_limit`` (m/s, also the desired speed ``v_des``).
-    ``ego_start_s`` (m): initial ``s`` of the ego; ``goal_distance`` (m): the goal is that far ahead.
-    ``target_lane``: ``"ego"`` (the lane the ego spawns in) or ``"neighbour"`` (a random adjacent lane).
-    ``obstacles_count`` / ``traffic_count``: *maximum* numbers of static obstacles (parked cars, in the
-    ego lane) and traffic participants; each episode draws the count uniformly in ``[1, max]`` (0 if
-    the maximum is 0).
-    ``obstacle_s_range`` (m, relative to the ego start), ``obstacle_lateral_deviation`` (m) and
-    ``obstacle_heading_deviation`` (rad): uniform spawn ranges of obstacles. The range ends 35 m
-    (2.5 s at the desired speed) before the 130 m goal, so that the ego can get back within the
-    success tolerance (1.5 m of the lane centre) after passing the last obstacle: with
-    ``[25, 115]`` the rule-based policy of ``scripts/scripted_policy.py`` succeeded in 1 of 11
-    episodes whose last obstacle lay beyond 100 m (57 % over 40 episodes, 82 % with ``[25, 95]``).
-    ``traffic_s_range`` (m, relative to the ego start; traffic spawns on any lane at a lane centre),
-    ``traffic_speed`` (m/s): initial and target speed range; ``lane_change_probability``: probability
-    that a traffic participant starts a (safe) random lane change at each 1 s decision.
-    ``spawn_lateral_deviation`` (m), ``spawn_heading_deviation`` (rad), ``spawn_speed`` (m/s): the
-    ego's spawn ranges (paper: +-1.5 m, +-20 deg, 5-15 km/h).
-    ``max_others`` (K slots), ``prediction_steps`` (H), ``predictor`` (``"constant_velocity"``,
-    ``"lane_following"`` or ``"oracle"``), ``sensor_range`` (m).
-    ``perfect_tracking``: place the ego exactly on the plan (no tracker, no actuation noise).
-    ``replan_from`` (tracked mode): where each new plan starts. ``"perceived"``: perceived ``s, d,
-    s_dot, d_dot``, accelerations from the previous plan at ``dt``. ``"perceived_position"``
-    (default): perceived ``s, d``; velocities and accelerations from the previous plan at ``dt``,
-    except a velocity component that differs from the perceived one by more than
-    ``replan_velocity_tolerance`` (m/s), which is taken from perception (plan stitching with a
-    fallback, so the plan cannot run away from a car that cannot follow it).
-    ``uncertainty``: observations carry Minkowski-inflated sizes (IRP+UP); ``k_sigma``: inflation in
-    standard deviations.
-    Noise standard deviations (all may be 0): ``localization_noise`` (``position`` m, ``heading`` rad,
-    ``velocity`` m/s, on the ego), ``actuation_noise`` (``acceleration`` m/s^2, ``steering`` rad, per
-    simulation step), ``detection_noise`` (``position``, ``heading``, ``velocity`` of the others).
-    Model-only stds for the uncertainty propagation: ``tracking_error`` (``acceleration_s``,
-    ``acceleration_d`` m/s^2, the tracker's own error) and ``prediction_error`` (same keys: unknown lane
-    changes and speed changes of the others).
-    ``reward``: :class:`~sb3_irp.world.layout.RewardWeights` fields; ``action_ranges``:
-    :class:`~sb3_irp.world.layout.ActionRanges` fields; ``control_ranges``: ``acceleration`` (m/s^2)
-    and ``steering`` (rad) magnitudes of the control action. The steering range is +-0.2 rad, not
-    highway-env's +-pi/4: at 14 m/s, 0.2 rad already gives ~7 m/s^2 of lateral acceleration
-    (``v^2 tan(delta) / L``); the rest of highway-env's range is physically meaningless and would make
-    almost every random or untrained action spin the car off the road.
-
-    Dict-valued keys are merged one level deep by :meth:`IRPEnv.configure` (``{"actuation_noise":
-    {"steering": 0}}`` keeps the other entries).
-    """
-    return {
-        "action": "goal",
-        "simulation_frequency": 20,
-        "policy_frequency": 10,
-        "duration": 30.0,
-        "lanes_count": 3,
-        "road_length": 400.0,
-        "speed_limit": 50.0 * KMH,
-        "ego_start_s": 60.0,
-        "goal_distance": 130.0,
-        "target_lane": "ego",
-        "obstacles_count": 0,
-        "traffic_count": 0,
-        "obstacle_s_range": [25.0, 95.0],
-        "obstacle_lateral_deviation": 0.5,
-        "obstacle_heading_deviation": 20.0 * DEG,
-        "traffic_s_range": [-40.0, 120.0],
-        "traffic_speed": [8.0, 13.0],
-        "lane_change_probability": 0.2,
-        "spawn_lateral_deviation": 1.5,
-        "spawn_heading_deviation": 20.0 * DEG,
-        "spawn_speed": [5.0 * KMH, 15.0 * KMH],
-        "max_others": 5,
-        "prediction_steps": 30,
-        "predictor": "constant_velocity",
-        "sensor_range": 100.0,
-        "perfect_tracking": False,
-        "replan_from": "perceived_position",
-        "replan_velocity_tolerance": 1.0,
-        "uncertainty": False,
-        "k_sigma": 2.0,
-        "localization_noise": {"position": 0.1, "heading": 0.01, "velocity": 0.1},
-        "actuation_noise": {"acceleration": 0.3, "steering": 0.005},
-        "detection_noise": {"position": 0.2, "heading": 0.02, "velocity": 0.2},
-        "tracking_error": {"acceleration_s": 0.2, "acceleration_d": 0.2},
-        "prediction_error": {"acceleration_s": 0.5, "acceleration_d": 0.5},
-        "reward": dataclasses.asdict(RewardWeights()),
-        "action_ranges": dataclasses.asdict(ActionRanges()),
-        "control_ranges": {"acceleration": 5.0, "steering": 0.2},
-    }
-
-
-def _err(key: str, value: Any, why: str) -> ValueError:
-    return ValueError(f"config key {key!r}: {why}, got {value!r}")
-
-
-def _number(key: str, value: Any, lo: float | None = None, hi: float | None = None, lo_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise _err(key, value, "expected a number")
-    v = float(value)
-    if not math.isfinite(v):
-        raise _err(key, value, "expected a finite number")
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise _err(key, value, f"expected a value {'>' if lo_open else '>='} {lo}")
-    if hi is not None and v > hi:
-        raise _err(key, value, f"expected a value <= {hi}")
-    return v
-
-
-def _integer(key: str, value: Any, lo: int, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise _err(key, value, "expected an integer")
-    if value < lo or (hi is not None and value > hi):
-        raise _err(key, value, f"expected an integer in [{lo}, {hi if hi is not None else 'inf'}]")
-    return int(value)
-
-
-def _interval(key: str, value: Any, lo: float | None = None) -> tuple[float, float]:
-    if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
-        raise _err(key, value, "expected [low, high]")
-    a, b = (_number(key, v, lo) for v in value)
-    if a > b:
-        raise _err(key, value, "expected low <= high")
-    return a, b
-
-
-def _choice(key: str, value: Any, options: tuple[str, ...]) -> str:
-    if value not in options:
-        raise _err(key, value, f"expected one of {options}")
-    return value
-
-
-def _flag(key: str, value: Any) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise _err(key, value, "expected True or False")
-    return bool(value)
-
-
-def validate_config(config: dict[str, Any]) -> None:
-    """Raise ``ValueError`` naming the key and value of the first invalid IRP setting."""
-    c = config
-    _choice("action", c["action"], ("goal", "control"))
-    sim = _integer("simulation_frequency", c["simulation_frequency"], 1)
-    pol = _integer("policy_frequency", c["policy_frequency"], 1)
-    if sim % pol:
-        raise _err("simulation_frequency", sim, f"must be a multiple of policy_frequency ({pol})")
-    _number("duration", c["duration"], 0.0, lo_open=True)
-    lanes = _integer("lanes_count", c["lanes_count"], 1, 10)
-    length = _number("road_length", c["road_length"], 0.0, lo_open=True)
-    _number("speed_limit", c["speed_limit"], 0.0, lo_open=True)
-    s0 = _number("ego_start_s", c["ego_start_s"], 0.0)
-    goal = _number("goal_distance", c["goal_distance"], 0.0, lo_open=True)
-    if s0 + goal >= length:
-        raise _err("road_length", length, "the road must continue past the goal (ego_start_s + goal_distance)")
-    if _choice("target_lane", c["target_lane"], ("ego", "neighbour")) == "neighbour" and lanes < 2:
-        raise _err("target_lane", "neighbour", "needs lanes_count >= 2")
-    _integer("obstacles_count", c["obstacles_count"], 0, 20)
-    _integer("traffic_count", c["traffic_count"], 0, 50)
-    lo, _ = _interval("obstacle_s_range", c["obstacle_s_range"])
-    _number("obstacle_lateral_deviation", c["obstacle_lateral_deviation"], 0.0, 0.5 * LANE_WIDTH)
-    _number("obstacle_heading_deviation", c["obstacle_heading_deviation"], 0.0, math.pi / 2)
-    lo, hi = _interval("traffic_s_range", c["traffic_s_range"])
-    if s0 + lo < 0.0:
-        raise _err("traffic_s_range", c["traffic_s_range"], f"traffic would spawn before the road starts (ego_start_s {s0})")
-    _interval("traffic_speed", c["traffic_speed"], 0.0)
-    _number("lane_change_probability", c["lane_change_probability"], 0.0, 1.0)
-    _number("spawn_lateral_deviation", c["spawn_lateral_deviation"], 0.0, LANE_WIDTH)
-    _number("spawn_heading_deviation", c["spawn_heading_deviation"], 0.0, math.pi / 2)
-    _interval("spawn_speed", c["spawn_speed"], 0.0)
-    _integer("max_others", c["max_others"], 1, 64)
-    _integer("prediction_steps", c["prediction_steps"], 1, 1000)
-    _choice("predictor", c["predictor"], PREDICTORS)
-    _number("sensor_range", c["sensor_range"], 0.0, lo_open=True)
-    _flag("perfect_tracking", c["perfect_tracking"])
-    _choice("replan_from", c["replan_from"], ("perceived", "perceived_position"))
-    _number("replan_velocity_tolerance", c["replan_velocity_tolerance"], 0.0)
-    _flag("uncertainty", c["uncertainty"])
-    _number("k_sigma", c["k_sigma"], 0.0)
-    for group in ("localization_noise", "actuation_noise", "detection_noise", "tracking_error", "prediction_error"):
-        for name, value in c[group].items():
-            _number(f"{group}.{name}", value, 0.0)
-    for name, value in c["reward"].items():
-        if name == "penalty_floor":  # a per-step floor of the penalties (<= 0), or None: the paper's reward
-            if value is not None:
-                _number("reward.penalty_floor", value, hi=0.0)
-            continue
-        _number(f"reward.{name}", value)
-    r = c["action_ranges"]
-    t_min = _number("action_ranges.t_min", r["t_min"], 0.0, lo_open=True)
-    _number("action_ranges.t_max", r["t_max"], t_min)
-    _number("action_ranges.d_max", r["d_max"], 0.0, lo_open=True)
-    _number("action_ranges.v_max", r["v_max"], 0.0, lo_open=True)
-    _number("action_ranges.ds_margin", r["ds_margin"], 0.0)
-    _number("action_ranges.ds_ratio", r["ds_ratio"], 0.0)
-    _number("control_ranges.acceleration", c["control_ranges"]["acceleration"], 0.0, lo_open=True)
-    _number("control_ranges.steering", c["control_ranges"]["steering"], 0.0, math.pi / 4)
+# the configuration lives in envs/config.py (one declaration per key); re-exported here
+__all__ = ["IRPEnv", "irp_default_config", "validate_config"]
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -461,9 +255,9 @@ class IRPEnv(AbstractEnv):
         ego = EgoVehicle(road, [s0, y], heading, speed)
         road.vehicles.append(ego)
         self.vehicle = ego
-        placed = [_Footprint(s0, y, heading, ego.LENGTH, ego.WIDTH, speed)]
-        self._spawn_obstacles(road, ego_lane, placed)
-        self._spawn_traffic(road, placed)
+        placed = [spawning.Footprint(s0, y, heading, ego.LENGTH, ego.WIDTH, speed)]
+        obstacle_xs = spawning.spawn_obstacles(road, rng, c, ego_lane, placed)
+        spawning.spawn_traffic(road, rng, c, ego_lane, target_lane, obstacle_xs, placed)
         self._others = road.vehicles[1:]
 
         if self._tracked_goal_mode:
@@ -478,49 +272,6 @@ class IRPEnv(AbstractEnv):
         self._episode_steps = 0
         self._true_ego = ego.frenet(self._y_ref, np.empty(EGO_DIM))
         self._perceive()
-
-    def _spawn_obstacles(self, road: StraightRoad, lane: int, placed: list[_Footprint]) -> None:
-        c, rng = self.config, self.np_random
-        n = _draw_count(rng, c["obstacles_count"])
-        lo, hi = c["obstacle_s_range"]
-        dev, hdev = c["obstacle_lateral_deviation"], c["obstacle_heading_deviation"]
-        s0 = c["ego_start_s"]
-        for i in range(n):
-            for _attempt in range(200):
-                x = s0 + rng.uniform(lo, hi)
-                y = road.lane_centres[lane] + rng.uniform(-dev, dev)
-                h = rng.uniform(-hdev, hdev)
-                f = _Footprint(x, y, h, ParkedVehicle.LENGTH, ParkedVehicle.WIDTH, 0.0)
-                if all(f.clear_of(p) for p in placed):
-                    placed.append(f)
-                    road.vehicles.append(ParkedVehicle(road, [x, y], h))
-                    break
-            else:
-                warnings.warn(f"could not place obstacle {i + 1} of {n} without overlap: scene too crowded", stacklevel=3)
-
-    def _spawn_traffic(self, road: StraightRoad, placed: list[_Footprint]) -> None:
-        c, rng = self.config, self.np_random
-        n = _draw_count(rng, c["traffic_count"])
-        lo, hi = c["traffic_s_range"]
-        s0 = c["ego_start_s"]
-        for i in range(n):
-            for _attempt in range(200):
-                lane = int(rng.integers(road.lanes_count))
-                x = s0 + rng.uniform(lo, hi)
-                speed = rng.uniform(*c["traffic_speed"])
-                y = float(road.lane_centres[lane])
-                f = _Footprint(x, y, 0.0, RandomLaneChangeVehicle.LENGTH, RandomLaneChangeVehicle.WIDTH, speed)
-                if all(f.clear_of(p) for p in placed):
-                    placed.append(f)
-                    v = RandomLaneChangeVehicle(
-                        road, [x, y], 0.0, speed, target_speed=speed, lane_change_probability=c["lane_change_probability"]
-                    )
-                    road.vehicles.append(v)
-                    break
-            else:
-                warnings.warn(
-                    f"could not place traffic participant {i + 1} of {n} without overlap: scene too crowded", stacklevel=3
-                )
 
     # ------------------------------------------------------------------ step
     def step(self, action):
@@ -782,59 +533,3 @@ class IRPEnv(AbstractEnv):
             if w["mask"][k] > 0.5
         ]
         return {"plan": plan_xy, "predictions": preds, "goal_x": float(self._road_vec[4]), "road_y": self.road.edges_y()}
-
-
-# ---------------------------------------------------------------------------------------------------
-# helpers
-# ---------------------------------------------------------------------------------------------------
-def _draw_count(rng: np.random.Generator, maximum: int) -> int:
-    """ "Up to ``maximum``": uniform in ``[1, maximum]`` (0 when ``maximum`` is 0)."""
-    return int(rng.integers(1, maximum + 1)) if maximum > 0 else 0
-
-
-@dataclasses.dataclass
-class _Footprint:
-    """A spawned box for rejection sampling (x, y highway-env; heading rad; size m; speed m/s)."""
-
-    x: float
-    y: float
-    heading: float
-    length: float
-    width: float
-    speed: float
-
-    #: clearance between axis-aligned bounding boxes (m): along the road, across
-    MARGIN_X = 2.0
-    MARGIN_Y = 0.3
-    #: same-lane gap (m, bumper to bumper) a follower needs: GAP_MIN + GAP_TIME * closing speed
-    GAP_MIN = 8.0
-    GAP_TIME = 2.0
-
-    def half_extents(self) -> tuple[float, float]:
-        c, s = abs(math.cos(self.heading)), abs(math.sin(self.heading))
-        return 0.5 * (self.length * c + self.width * s), 0.5 * (self.length * s + self.width * c)
-
-    def lanes(self) -> tuple[int, int]:
-        """First and last lane (index, lane ``i`` centred at ``y = 4 i``) the bounding box reaches into."""
-        _, ey = self.half_extents()
-        return math.floor((self.y - ey) / LANE_WIDTH + 0.5), math.floor((self.y + ey) / LANE_WIDTH + 0.5)
-
-    def clear_of(self, other: _Footprint) -> bool:
-        """No overlap of the bounding boxes (with margins), and a safe gap when sharing a lane.
-
-        Bounding boxes of the rotated rectangles contain them, so clear boxes never overlap. When both
-        reach into a common lane (a car straddling two lanes occupies both), the follower must be able to
-        brake comfortably for the leader (static obstacles and the slow ego included):
-        ``gap >= GAP_MIN + GAP_TIME * max(0, v_follower - v_leader)``.
-        """
-        ax, ay = self.half_extents()
-        bx, by = other.half_extents()
-        if abs(self.x - other.x) < ax + bx + self.MARGIN_X and abs(self.y - other.y) < ay + by + self.MARGIN_Y:
-            return False
-        (a_lo, a_hi), (b_lo, b_hi) = self.lanes(), other.lanes()
-        if a_lo <= b_hi and b_lo <= a_hi:
-            lead, follow = (self, other) if self.x >= other.x else (other, self)
-            gap = lead.x - follow.x - 0.5 * (lead.length + follow.length)
-            if gap < self.GAP_MIN + self.GAP_TIME * max(0.0, follow.speed - lead.speed):
-                return False
-        return True

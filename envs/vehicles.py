@@ -219,7 +219,7 @@ class ParkedVehicle(_FastLaneMixin, Vehicle):
 
 
 class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
-    """IDM/MOBIL traffic that also changes lanes at random.
+    """IDM/MOBIL traffic that also changes lanes at random, cuts in on the ego and changes speed.
 
     At each lane-change decision (every ``LANE_CHANGE_DELAY`` = 1 s, as in highway-env), with probability
     :attr:`lane_change_probability` the vehicle picks a random adjacent lane and starts a change to it if
@@ -228,13 +228,27 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
     This makes predictions that assume lane keeping wrong now and then, which the uncertainty model
     accounts for (``prediction_error``). Measured (``scripts/bench_env.py``, ``irp-traffic-v0``, ego keeping
     its lane): ~1.5 completed lane changes per vehicle-minute at ``p = 0`` (plain MOBIL), ~5 at 0.1, ~7 at
-    0.2 (default), ~10 at 0.3. Lane changes are smoother than highway-env's default
+    0.2, ~10 at 0.3. Lane changes are smoother than highway-env's default
     (``TAU_LATERAL`` 1.0 s instead of 0.6 s; ``KP_LATERAL`` is derived from it at class definition in
     highway-env, so it is re-derived here).
+
+    **Cut-ins.** At each decision, with probability :attr:`ignore_ego_probability` the safety checks
+    (random changes and MOBIL) treat the ego as absent when it would be the new follower: the change
+    then only needs a bumper gap of :attr:`cut_in_gap` (m) ahead of the ego, so the ego has to brake or
+    swerve. Other participants are always respected, and every participant still brakes (IDM) for the
+    ego once it is ahead in its lane.
+
+    **Speed changes.** At each 1-s decision, with probability :attr:`speed_change_probability` the
+    target speed is redrawn uniformly in :attr:`speed_change_range` (m/s); IDM then accelerates or
+    brakes towards it (up to highway-env's ``ACC_MAX`` = 6 m/s^2): a low new target is a brake event.
+
+    Random draws use ``road.np_random`` (the traffic generator), and only for the behaviours whose
+    probability is positive, so that the default stream of plain random lane changes is unchanged.
     """
 
     TAU_LATERAL = 1.0  # [s]
     KP_LATERAL = 1.0 / TAU_LATERAL  # [1/s]
+    SPEED_CHANGE_DELAY = 1.0  # [s]
 
     def __init__(
         self,
@@ -248,16 +262,45 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
         enable_lane_change: bool = True,
         timer: float | None = None,
         lane_change_probability: float = 0.2,
+        ignore_ego_probability: float = 0.0,
+        cut_in_gap: float = 3.0,
+        speed_change_probability: float = 0.0,
+        speed_change_range: tuple[float, float] = (8.0, 13.0),
     ):
         super().__init__(road, position, heading, speed, target_lane_index, target_speed, route, enable_lane_change, timer)
         self.lane_change_probability = float(lane_change_probability)
+        self.ignore_ego_probability = float(ignore_ego_probability)
+        self.cut_in_gap = float(cut_in_gap)
+        self.speed_change_probability = float(speed_change_probability)
+        self.speed_change_range = (float(speed_change_range[0]), float(speed_change_range[1]))
+        #: what the spawner placed it for (``"free"``, ``"leader"``, ``"target_lane"``, ``"passing_lane"``)
+        self.role = "free"
         #: number of lane changes started (for statistics)
         self.lane_changes = 0
+        #: number of lane changes that ignored the ego (cut-ins)
+        self.cut_ins = 0
+        self._ignore_ego = False
+        self._speed_timer = 0.0
+
+    def keep_lane(self) -> None:
+        """Never change lanes and never change speed (a slow leader the ego must follow or pass)."""
+        self.enable_lane_change = False
+        self.lane_change_probability = 0.0
+        self.ignore_ego_probability = 0.0
+        self.speed_change_probability = 0.0
 
     # -- highway-env's controllers, specialised to straight lanes along +x with plain floats ----------
     def step(self, dt: float) -> None:
-        """``IDMVehicle.step`` + ``Vehicle.step`` (same kinematic bicycle), with math instead of numpy."""
+        """``IDMVehicle.step`` + ``Vehicle.step`` (same kinematic bicycle), with math instead of numpy;
+        plus the random speed changes."""
         self.timer += dt
+        if self.speed_change_probability > 0:
+            self._speed_timer += dt
+            if self._speed_timer >= self.SPEED_CHANGE_DELAY - 1e-9:
+                self._speed_timer = 0.0
+                rng = self.road.np_random
+                if rng.uniform() < self.speed_change_probability:
+                    self.target_speed = float(rng.uniform(*self.speed_change_range))
         self.clip_actions()
         beta = math.atan(0.5 * math.tan(self.action["steering"]))
         v, psi = self.speed, self.heading + beta
@@ -326,24 +369,71 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
         ]
         if not candidates:
             return
-        if self.lane_change_probability > 0 and self.road.np_random.uniform() < self.lane_change_probability:
-            lane_index = candidates[int(self.road.np_random.integers(len(candidates)))]
-            if self._safe_change(lane_index):
-                self.target_lane_index = lane_index
-                self.lane_changes += 1
-            return
-        for lane_index in candidates:
-            if self.mobil(lane_index):
-                self.target_lane_index = lane_index
-                self.lane_changes += 1
+        rng = self.road.np_random
+        self._ignore_ego = self.ignore_ego_probability > 0 and rng.uniform() < self.ignore_ego_probability
+        try:
+            if self.lane_change_probability > 0 and rng.uniform() < self.lane_change_probability:
+                lane_index = candidates[int(rng.integers(len(candidates)))]
+                if self._safe_change(lane_index):
+                    self._start_change(lane_index)
                 return
+            for lane_index in candidates:
+                if self.mobil(lane_index):
+                    self._start_change(lane_index)
+                    return
+        finally:
+            self._ignore_ego = False
+
+    def _start_change(self, lane_index) -> None:
+        if self._ignore_ego:
+            follower = self.road.neighbour_vehicles(self, lane_index)[1]
+            self.cut_ins += isinstance(follower, EgoVehicle)
+        self.target_lane_index = lane_index
+        self.lane_changes += 1
+
+    def _new_neighbours(self, lane_index):
+        """New leader and follower in ``lane_index``; while ignoring the ego, an ego follower is dropped
+        (``None``) if the bumper gap ahead of it is at least :attr:`cut_in_gap`."""
+        preceding, following = self.road.neighbour_vehicles(self, lane_index)
+        if self._ignore_ego and isinstance(following, EgoVehicle):
+            gap = self.position[0] - following.position[0] - 0.5 * (self.LENGTH + following.LENGTH)
+            if gap >= self.cut_in_gap:
+                following = None
+        return preceding, following
 
     def _safe_change(self, lane_index) -> bool:
         """MOBIL's safety criterion alone: no one (incl. self) must brake harder than allowed."""
-        new_preceding, new_following = self.road.neighbour_vehicles(self, lane_index)
+        new_preceding, new_following = self._new_neighbours(lane_index)
         if self.acceleration(ego_vehicle=new_following, front_vehicle=self) < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
             return False
         return self.acceleration(ego_vehicle=self, front_vehicle=new_preceding) >= -self.LANE_CHANGE_MAX_BRAKING_IMPOSED
+
+    def mobil(self, lane_index) -> bool:
+        """highway-env's MOBIL; while ignoring the ego, the ego is not a new follower to protect."""
+        if not self._ignore_ego:
+            return super().mobil(lane_index)
+        return _mobil_without(self, *self._new_neighbours(lane_index))
+
+
+def _mobil_without(v: RandomLaneChangeVehicle, new_preceding, new_following) -> bool:
+    """``IDMVehicle.mobil`` with the given new neighbours (``new_following`` None: nobody to protect)."""
+    new_following_a = v.acceleration(ego_vehicle=new_following, front_vehicle=new_preceding)
+    new_following_pred_a = v.acceleration(ego_vehicle=new_following, front_vehicle=v)
+    if new_following_pred_a < -v.LANE_CHANGE_MAX_BRAKING_IMPOSED:
+        return False
+    old_preceding, old_following = v.road.neighbour_vehicles(v)
+    self_pred_a = v.acceleration(ego_vehicle=v, front_vehicle=new_preceding)
+    if v.route and v.route[0][2] is not None:  # pragma: no cover - no routes on the straight road
+        return False
+    self_a = v.acceleration(ego_vehicle=v, front_vehicle=old_preceding)
+    old_following_a = v.acceleration(ego_vehicle=old_following, front_vehicle=v)
+    old_following_pred_a = v.acceleration(ego_vehicle=old_following, front_vehicle=old_preceding)
+    jerk = (
+        self_pred_a
+        - self_a
+        + v.POLITENESS * (new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
+    )
+    return jerk >= v.LANE_CHANGE_MIN_ACC_GAIN
 
 
 def lane_changes_per_minute(env, seeds, action: np.ndarray, max_steps: int | None = None) -> float:

@@ -72,8 +72,14 @@ def test_spawn_ranges_and_counts(env_id):
             assert abs(v.heading) <= 20 * DEG + 1e-9
             assert v.position[0] > ego.position[0]
         for v in traffic:
-            assert 8.0 <= v.speed <= 13.0 and v.target_speed == v.speed
-            assert v.lane_change_probability == cfg["lane_change_probability"]
+            speeds = cfg["leader_speed"] if v.role == "leader" else cfg["traffic_speed"]
+            assert speeds[0] <= v.speed <= speeds[1] and v.target_speed == v.speed
+            if v.role == "leader":  # a slower leader ahead in the target lane, keeping it
+                assert v.lane_change_probability == 0.0 and not v.enable_lane_change
+                assert lane_of(v.position[1]) == env.ego_lane and v.position[0] > ego.position[0]
+            else:
+                assert v.lane_change_probability == cfg["lane_change_probability"]
+                assert v.ignore_ego_probability == cfg["ignore_ego_probability"]
     expected_obs = {"irp-obstacles-v0": {1, 2}, "irp-traffic-v0": {0}, "irp-lane-change-v0": {0}, "irp-overtake-v0": {1, 2}}
     expected_traffic = {
         "irp-obstacles-v0": {0},
