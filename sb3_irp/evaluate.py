@@ -1,15 +1,19 @@
-"""``python -m sb3_irp.evaluate``: run N seeded episodes of a saved model; rates, reward per step, JSON, GIF.
+"""``python -m sb3_irp.evaluate``: run N seeded episodes of a saved model or a reference policy; rates, JSON, GIF.
 
+Reference policy: ``--policy {zero,random,lane_keeper,lattice} --env ID`` (:mod:`sb3_irp.policies`) instead of a
+model; the env is built with ``--env-kwargs`` alone, and the policy reads each step's ``info["world"]``.
 Model: ``--model path.zip`` (algorithm and scenario read from the zip's ``zoo_meta`` or the run's ``args.yml``)
 or rl_zoo3's layout ``-f logs --algo irp_up --env irp-obstacles-v0 [--exp-id N] [--load-best]``. Episode ``i``
 is reset with seed ``--seed + i``. The env is built with the kwargs the model was trained with (the run's
 ``args.yml``, else the config stored in the zip), updated by ``--env-kwargs``.
 
-Prints success, collision, off-road rates and average reward per step, writes them (and every episode) to
-``--output`` (default ``<model>_eval.json`` next to the model), and with ``--gif out.gif`` renders the first
+Prints success, collision, off-road and time-out rates (each with its 95 % Wilson interval, ``<outcome>_ci``) and
+average reward per step, writes them (and every episode) atomically to ``--output`` (default ``<model>_eval.json``
+next to the model, ``<policy>_<env>_eval.json`` for a policy), and with ``--gif out.gif`` renders the first
 ``--gif-episodes`` episodes (``render_mode="rgb_array"``) into a GIF.
 
-Example: ``python -m sb3_irp.evaluate -f logs --algo irp_up --env irp-obstacles-v0 -n 50 --gif irp_up.gif``
+Examples: ``python -m sb3_irp.evaluate -f logs --algo irp_up --env irp-obstacles-v0 -n 50 --gif irp_up.gif``;
+``python -m sb3_irp.evaluate --policy lattice --env irp-overtake-v0 -n 30 --seed 20000 -o lattice.json``
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import argparse
 import contextlib
 import io
 import json
+import math
 import os
 import sys
 import tempfile
@@ -28,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from sb3_irp.outcomes import OUTCOMES, episode_outcome
+from sb3_irp.policies import POLICIES, ReferencePolicy, make_policy
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError, register
 from sb3_irp.zoo.cli import (
     apply_fixed_env_config,
@@ -39,10 +45,26 @@ from sb3_irp.zoo.cli import (
     store_dict,
 )
 
+POLICY_NAMES = tuple(POLICIES)
+#: the rates of :func:`summarize` that get a Wilson interval (``success_rate`` -> ``success_ci``)
+RATES = ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "off_lane_at_goal_rate")
+
+
+def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial rate ``successes / n`` (well-behaved at 0 and 1, unlike the
+    normal approximation): ``(p + z^2/2n +- z sqrt(p(1-p)/n + z^2/4n^2)) / (1 + z^2/n)``; NaNs for ``n = 0``."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sb3_irp.evaluate", description=__doc__.splitlines()[0])
     p.add_argument("--model", help="path to a saved model .zip (instead of -f/--algo/--env/--exp-id)")
+    p.add_argument("--policy", help="a reference policy instead of a model: " + ", ".join(POLICY_NAMES) + " (needs --env)")
     p.add_argument("-f", "--folder", default="logs", help="rl_zoo3 log folder (default: logs)")
     p.add_argument("--algo", help="zoo algorithm (default: from the model file)")
     p.add_argument("--env", help="scenario id (default: from the model file)")
@@ -177,6 +199,9 @@ def run_episode(
 ) -> dict[str, Any]:
     """One episode of ``model.predict`` on ``env`` reset with ``seed``: return, length, end flags, outcome.
 
+    ``model`` may be a :class:`~sb3_irp.policies.ReferencePolicy`: it is reset with ``seed`` and acts on each
+    step's ``info["world"]`` with the env's ``world_spec`` (``deterministic`` does not apply).
+
     ``frames`` (a list) collects ``env.render()`` every ``stride`` steps and at the end. ``trace=True``
     also returns ``worlds`` (``info["world"]`` at every decision ``s_t``), ``last_world``, ``actions``
     ``[T, A]`` and ``rewards`` ``[T]``, for scripts that replay an episode through the world model.
@@ -186,6 +211,10 @@ def run_episode(
     from sb3_irp.callbacks import episode_metrics
 
     obs, info = env.reset(seed=seed)
+    reference = isinstance(model, ReferencePolicy)
+    if reference:
+        model.reset(seed)
+        spec = env.unwrapped.world_spec
     if frames is not None:
         frames.append(env.render())
     worlds: list[Any] = []
@@ -199,7 +228,10 @@ def run_episode(
             worlds.append(info["world"])
         if probe is not None:
             probes.append(probe(env))
-        action, _ = model.predict(obs, deterministic=deterministic)
+        if reference:
+            action = model.act(info["world"], spec)
+        else:
+            action, _ = model.predict(obs, deterministic=deterministic)
         obs, reward, terminated, truncated, info = env.step(action)
         if trace:
             actions.append(np.asarray(action, dtype=np.float32))
@@ -233,7 +265,7 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     def mean(key: str) -> float:
         return float(np.mean([float(e[key]) for e in episodes])) if episodes else float("nan")
 
-    return {
+    out: dict[str, Any] = {
         "episodes": len(episodes),
         "seeds": [e["seed"] for e in episodes],
         "success_rate": mean("is_success"),
@@ -245,6 +277,27 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "mean_return": mean("return"),
         "mean_length": mean("length"),
     }
+    keys = {"success_rate": "is_success", "collision_rate": "is_collision", "offroad_rate": "is_offroad"}
+    keys.update(timeout_rate="is_timeout", off_lane_at_goal_rate="off_lane_at_goal")
+    for rate in RATES:
+        out[rate.replace("_rate", "_ci")] = list(wilson(sum(bool(e[keys[rate]]) for e in episodes), len(episodes)))
+    return out
+
+
+def write_json_atomic(path: str, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON to ``path`` through a temporary file in the same folder and a rename, so that a
+    reader never sees a half-written file and an interrupted run leaves the previous file intact."""
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, default=str)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
 
 
 def write_gif(path: str, frames: list[np.ndarray], fps: float) -> None:
@@ -257,22 +310,36 @@ def write_gif(path: str, frames: list[np.ndarray], fps: float) -> None:
 def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the evaluation described by ``argv`` (see ``--help``) and return the summary (also written as JSON)."""
     args = build_parser().parse_args(argv)
+    if args.episodes <= 0:
+        raise ZooError(f"-n/--episodes must be a positive number of episodes, got {args.episodes}")
     register(require_envs=False)
     if args.num_threads > 0:
         import torch
 
         torch.set_num_threads(args.num_threads)
+    if args.policy is not None:
+        if args.policy not in POLICIES:
+            raise ZooError(f"unknown --policy {args.policy!r}; expected one of {', '.join(POLICY_NAMES)}")
+        if args.model or args.algo:
+            raise ZooError("--policy evaluates a reference policy: pass no --model or --algo with it")
+        if not args.env:
+            raise ZooError("--policy needs --env (a scenario id)")
     if args.env:
         check_env(args.env)
     if args.algo:
         check_algo(args.algo)
-    model_path, algo, env_id = resolve_model(args)
-    cls = check_algo(algo)
-    check_env(env_id)
-
-    env_kwargs = merge_env_kwargs(training_env_kwargs(model_path), store_dict(args.env_kwargs or [], "--env-kwargs"))
-    if algo in ZOO_ALGOS and env_id in SCENARIOS:
-        env_kwargs = apply_fixed_env_config(cls, algo, env_kwargs, "--env-kwargs")
+    if args.policy is not None:
+        model_path, algo, env_id = None, None, args.env
+        env_kwargs = store_dict(args.env_kwargs or [], "--env-kwargs")
+        label = args.policy
+    else:
+        model_path, algo, env_id = resolve_model(args)
+        cls = check_algo(algo)
+        check_env(env_id)
+        env_kwargs = merge_env_kwargs(training_env_kwargs(model_path), store_dict(args.env_kwargs or [], "--env-kwargs"))
+        if algo in ZOO_ALGOS and env_id in SCENARIOS:
+            env_kwargs = apply_fixed_env_config(cls, algo, env_kwargs, "--env-kwargs")
+        label = algo
     env_kwargs.pop("render_mode", None)
     make_kwargs = dict(env_kwargs)
     if args.gif:
@@ -287,13 +354,21 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
         env = gym.make(env_id, **make_kwargs)
     except TypeError as exc:
         raise ZooError(f"--env {env_id} rejects env kwargs {sorted(make_kwargs)}: {exc}") from exc
-    model = load_model(cls, model_path, DummyVecEnv([lambda: env]), args.device)
+    except ValueError as exc:  # the env's one-line config errors
+        raise ZooError(f"--env {env_id}: {exc}") from exc
+    if args.policy is not None:
+        config = getattr(env.unwrapped, "config", None) or {}
+        if config.get("action", "goal") != "goal" or not hasattr(env.unwrapped, "world_spec"):
+            raise ZooError(f"--policy {args.policy} drives goal actions: the env needs config action='goal'")
+        model: Any = make_policy(args.policy)
+    else:
+        model = load_model(cls, model_path, DummyVecEnv([lambda: env]), args.device)
 
     from tqdm.auto import tqdm
 
     episodes: list[dict[str, Any]] = []
     frames: list[np.ndarray] | None = [] if args.gif else None
-    iterator = tqdm(range(args.episodes), desc=f"{algo} on {env_id}", unit="ep", disable=args.no_progress)
+    iterator = tqdm(range(args.episodes), desc=f"{label} on {env_id}", unit="ep", disable=args.no_progress)
     for i in iterator:
         record = frames if (frames is not None and i < args.gif_episodes) else None
         episodes.append(run_episode(model, env, args.seed + i, not args.stochastic, record, max(1, args.gif_stride)))
@@ -303,18 +378,22 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
     env.close()
 
     summary = {
-        "model": str(model_path),
+        "model": None if model_path is None else str(model_path),
         "algo": algo,
+        **({"policy": args.policy, "policy_params": model.describe()} if args.policy is not None else {}),
         "env": env_id,
         "env_kwargs": env_kwargs,
         "deterministic": not args.stochastic,
         **summarize(episodes),
         "per_episode": episodes,
     }
-    output = args.output or str(Path(model_path).with_suffix("")) + "_eval.json"
-    Path(output).parent.mkdir(parents=True, exist_ok=True)
-    with open(output, "w") as f:
-        json.dump(summary, f, indent=2, default=str)
+    if args.output:
+        output = args.output
+    elif model_path is None:
+        output = f"{args.policy}_{env_id}_eval.json"
+    else:
+        output = str(Path(model_path).with_suffix("")) + "_eval.json"
+    write_json_atomic(output, summary)
     summary["output"] = output
     if args.gif and frames:
         # one frame per policy step: play at the policy frequency (real time)
@@ -324,7 +403,7 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
         summary["gif"] = args.gif
 
     print(
-        f"{algo} on {env_id}: {summary['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
+        f"{label} on {env_id}: {summary['episodes']} episodes (seeds {args.seed}..{args.seed + args.episodes - 1}), "
         f"success {100 * summary['success_rate']:.1f}%, collision {100 * summary['collision_rate']:.1f}%, "
         f"off-road {100 * summary['offroad_rate']:.1f}%, timeout {100 * summary['timeout_rate']:.1f}%, "
         f"goal off the lane {100 * summary['off_lane_at_goal_rate']:.1f}%, "

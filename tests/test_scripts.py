@@ -108,19 +108,6 @@ def test_action_gap_script_measures_a_known_critic():
     assert out["q_pi_mean"] == pytest.approx(-22.5) and out["q_pi_std_over_states"] == pytest.approx(0.0, abs=1e-6)
 
 
-def test_scenario_1_is_solvable_by_a_rule(capsys):
-    """The hand-written policy of scripts/scripted_policy.py (swerve into the free lane, come back) meets
-    the success criterion on most scenario-1 episodes: no obstacle sits so close to the goal that the ego
-    cannot get back within 1.5 m of its lane centre."""
-    module = load_script("scripted_policy.py")
-    # 30 episodes: 0.80 success and no goal reached off the lane; with obstacles up to 115 m (of the 130 m
-    # goal) the same rule had 0.63 and 0.13
-    assert module.main(["--episodes", "30"]) == 0
-    rates = json.loads(capsys.readouterr().out.splitlines()[0])
-    assert rates["is_success"] >= 0.7 and rates["off_lane_at_goal"] == 0.0
-    assert sum(rates.values()) == pytest.approx(1.0)
-
-
 def test_prediction_error_script_irp_predicts_the_exact_closed_loop(tmp_path, capsys):
     """Perfect tracking, no noise, static obstacles: IRP's predicted rewards along every horizon equal
     the rewards the env then paid (the policy re-plans every step in both), and its ego at ``H'`` is the
