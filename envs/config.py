@@ -220,8 +220,8 @@ KEYS: tuple[Key, ...] = (
     _int("policy_frequency", 10, "decision rate (Hz); the world model's dt = 1 / policy_frequency", 1),
     _num(
         "duration",
-        15.0,
-        "time limit of success (truncation, a failure): 130 m from 5-15 km/h at a mean of >= 8.7 m/s (63 % of 50 km/h)",
+        16.0,
+        "time limit of success (truncation, a failure); the goal at 60 % of the desired speed takes 16.5 s, at 100 % 10.6 s",
         "s",
         lo_open=True,
     ),

@@ -16,7 +16,8 @@ Traffic participants take roles in this order (each from the drawn count, so the
 4. the rest anywhere on the road (any lane, ``traffic_s_range``, ``traffic_speed``).
 
 A candidate position is redrawn (up to 200 times) until its footprint is clear of everything placed
-before it (:meth:`Footprint.clear_of`); a car that cannot be placed is dropped with a warning.
+before it (:meth:`Footprint.clear_of`). A participant whose role's range has no room left becomes an
+ordinary one (role 4); one that cannot be placed at all is dropped with a warning.
 """
 
 from __future__ import annotations
@@ -157,25 +158,45 @@ def spawn_traffic(
 ) -> None:
     """Up to ``traffic_count`` participants in the roles of :func:`traffic_roles`, clear of ``placed``."""
     roles = traffic_roles(c, rng, road.lanes_count, ego_lane, target_lane, obstacle_xs)
-    s0 = c["ego_start_s"]
+    free = (list(range(road.lanes_count)), tuple(c["traffic_s_range"]), tuple(c["traffic_speed"]))
     behaviour = traffic_behaviour(c)
-    for i, (role, lanes, (lo, hi), (v_lo, v_hi)) in enumerate(roles):
-        for _attempt in range(ATTEMPTS):
-            lane = lanes[int(rng.integers(len(lanes)))]
-            x = s0 + rng.uniform(lo, hi)
-            speed = rng.uniform(v_lo, v_hi)
-            y = float(road.lane_centres[lane])
-            f = Footprint(x, y, 0.0, RandomLaneChangeVehicle.LENGTH, RandomLaneChangeVehicle.WIDTH, speed)
-            if all(f.clear_of(p) for p in placed):
-                placed.append(f)
-                v = RandomLaneChangeVehicle(road, [x, y], 0.0, speed, target_speed=speed, **behaviour)
-                v.role = role
-                if role == "leader":
-                    v.keep_lane()
-                road.vehicles.append(v)
-                break
-        else:
+    for i, (role, lanes, s_range, v_range) in enumerate(roles):
+        placed_car = _place(road, rng, c, lanes, s_range, v_range, placed)
+        if placed_car is None and role != "free":  # no room in the role's range: an ordinary participant instead
+            role = "free"
+            placed_car = _place(road, rng, c, *free, placed)
+        if placed_car is None:
             warnings.warn(
                 f"could not place traffic participant {i + 1} of {len(roles)} without overlap: scene too crowded",
                 stacklevel=3,
             )
+            continue
+        x, y, speed = placed_car
+        v = RandomLaneChangeVehicle(road, [x, y], 0.0, speed, target_speed=speed, **behaviour)
+        v.role = role
+        if role == "leader":
+            v.keep_lane()
+        road.vehicles.append(v)
+
+
+def _place(
+    road: StraightRoad,
+    rng: np.random.Generator,
+    c: dict[str, Any],
+    lanes: list[int],
+    s_range: tuple[float, float],
+    v_range: tuple[float, float],
+    placed: list[Footprint],
+) -> tuple[float, float, float] | None:
+    """Rejection-sample ``(x, y, speed)`` of a participant clear of ``placed`` (appended), or None."""
+    s0 = c["ego_start_s"]
+    for _attempt in range(ATTEMPTS):
+        lane = lanes[int(rng.integers(len(lanes)))]
+        x = s0 + rng.uniform(*s_range)
+        speed = rng.uniform(*v_range)
+        y = float(road.lane_centres[lane])
+        f = Footprint(x, y, 0.0, RandomLaneChangeVehicle.LENGTH, RandomLaneChangeVehicle.WIDTH, speed)
+        if all(f.clear_of(p) for p in placed):
+            placed.append(f)
+            return x, y, speed
+    return None

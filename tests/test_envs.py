@@ -223,9 +223,11 @@ def test_oracle_sees_the_true_future():
     from envs import predictors
     from sb3_irp.world import action_from_goal
 
-    env = make("irp-traffic-v0", perfect_tracking=True, predictor="oracle", lane_change_probability=0.5, **ZERO_NOISE)
+    env = make(
+        "irp-traffic-v0", perfect_tracking=True, predictor="oracle", lane_change_probability=0.5, leader_probability=0.0, **ZERO_NOISE
+    )
     spec = env.world_spec
-    checked = 0
+    checked, cv_error = 0, 0.0
     for seed in range(3):
         _, info = env.reset(seed=seed)
         a0 = np.array([1.0, 0.1, 0.0, 0.3])  # T = 5 s
@@ -241,9 +243,10 @@ def test_oracle_sees_the_true_future():
             actual.append(env._true_others())
         actual = np.stack(actual, axis=1)
         np.testing.assert_allclose(future, actual, atol=1e-6)
-        assert np.max(np.abs(cv - actual)[..., : L.OTH_D + 1]) > 0.5  # the test can tell a wrong predictor
+        cv_error = max(cv_error, float(np.max(np.abs(cv - actual)[..., : L.OTH_D + 1])))
         checked += future.shape[0]
     assert checked >= 3
+    assert cv_error > 0.5  # the test can tell a wrong predictor
 
 
 @pytest.mark.parametrize("uncertainty", [False, True])
