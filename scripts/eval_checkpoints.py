@@ -25,12 +25,13 @@ import argparse
 import contextlib
 import io
 import json
-import math
 import re
 import sys
 import tempfile
 from pathlib import Path
 from typing import Any
+
+from sb3_irp.evaluate import wilson  # noqa: F401  (re-exported: the one Wilson interval)
 
 CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip")
 RATES = ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "off_lane_at_goal_rate")
@@ -53,16 +54,6 @@ def select(available: dict[int, Path], every: int | None, steps: list[int] | Non
     if missing:
         raise SystemExit(f"no checkpoint at {missing} steps (have {sorted(available)})")
     return wanted
-
-
-def wilson(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial rate (well-behaved at 0 and 1, unlike the normal one)."""
-    if n == 0:
-        return (float("nan"), float("nan"))
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def evaluate_checkpoint(path: Path, episodes: int, seed: int) -> dict[str, Any]:
