@@ -134,13 +134,19 @@ def _integer(key: str, value: Any, lo: int, hi: int | None = None) -> int:
 def _interval(key: str, value: Any, lo: float | None = None, hi: float | None = None) -> tuple[float, float]:
     if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 2:
         raise _err(key, value, "expected [low, high]")
-    a, b = (_number(key, v, lo, hi) for v in value)
+    try:
+        a, b = (_number(key, v, lo, hi) for v in value)
+    except ValueError as e:
+        why = str(e).split(": ", 1)[1].rsplit(", got ", 1)[0]
+        raise _err(key, value, f"{why} for both ends") from None
     if a > b:
         raise _err(key, value, "expected low <= high")
     return a, b
 
 
-def _num(name: str, default: float, doc: str, unit: str = "", lo: float | None = 0.0, hi: float | None = None, lo_open: bool = False) -> Key:
+def _num(
+    name: str, default: float, doc: str, unit: str = "", lo: float | None = 0.0, hi: float | None = None, lo_open: bool = False
+) -> Key:
     return Key(name, "number", default, doc, unit, lo, hi, lo_open)
 
 
@@ -164,7 +170,9 @@ def _group(name: str, doc: str, *fields: Key) -> Key:
     return Key(name, "group", None, doc, fields=tuple(fields))
 
 
-def _dataclass_group(name: str, doc: str, cls: type, units: dict[str, str], docs: dict[str, str], bounds: dict[str, tuple]) -> Key:
+def _dataclass_group(
+    name: str, doc: str, cls: type, units: dict[str, str], docs: dict[str, str], bounds: dict[str, tuple]
+) -> Key:
     fields = []
     for f in dataclasses.fields(cls):
         default = f.default
@@ -215,7 +223,12 @@ _ACTION_BOUNDS = {
 #: every key of the IRP environment, in the order of the docs table
 KEYS: tuple[Key, ...] = (
     # --- action and timing
-    _choice("action", "goal", ("goal", "control"), "trajectory goal in [-1, 1]^4, or (acceleration, steering) in [-1, 1]^2 (baseline 1)"),
+    _choice(
+        "action",
+        "goal",
+        ("goal", "control"),
+        "trajectory goal in [-1, 1]^4, or (acceleration, steering) in [-1, 1]^2 (baseline 1)",
+    ),
     _int("simulation_frequency", 20, "bicycle integration rate (Hz); a multiple of policy_frequency", 1),
     _int("policy_frequency", 10, "decision rate (Hz); the world model's dt = 1 / policy_frequency", 1),
     _num(
@@ -239,11 +252,19 @@ KEYS: tuple[Key, ...] = (
     # --- static obstacles
     _int("obstacles_count", 0, "maximum number of static obstacles (parked cars) in the ego lane; drawn in [1, max]", 0, 20),
     _ivl("obstacle_s_range", (25.0, 95.0), "obstacle spawn: uniform s relative to the ego start", "m", lo=None),
-    _num("obstacle_lateral_deviation", 0.5, "obstacle spawn: uniform lateral offset from the lane centre, +-", "m", hi=0.5 * LANE_WIDTH),
+    _num(
+        "obstacle_lateral_deviation",
+        0.5,
+        "obstacle spawn: uniform lateral offset from the lane centre, +-",
+        "m",
+        hi=0.5 * LANE_WIDTH,
+    ),
     _num("obstacle_heading_deviation", 20.0 * DEG, "obstacle spawn: uniform heading, +-", "rad", hi=math.pi / 2),
     # --- traffic spawn
     _int("traffic_count", 0, "maximum number of traffic participants; drawn in [1, max]", 0, 50),
-    _ivl("traffic_s_range", (-40.0, 120.0), "traffic spawn: uniform s relative to the ego start, on a lane centre", "m", lo=None),
+    _ivl(
+        "traffic_s_range", (-40.0, 120.0), "traffic spawn: uniform s relative to the ego start, on a lane centre", "m", lo=None
+    ),
     _ivl("traffic_speed", (8.0, 13.0), "traffic spawn: uniform initial and target speed", "m/s"),
     _num(
         "leader_probability",

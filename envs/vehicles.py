@@ -277,8 +277,8 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
         self.role = "free"
         #: number of lane changes started (for statistics)
         self.lane_changes = 0
-        #: number of lane changes that ignored the ego (cut-ins)
-        self.cut_ins = 0
+        #: bumper gaps (m) ahead of the ego of the lane changes that ignored it (cut-ins), when they started
+        self.cut_in_gaps: list[float] = []
         self._ignore_ego = False
         self._speed_timer = 0.0
 
@@ -387,7 +387,8 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
     def _start_change(self, lane_index) -> None:
         if self._ignore_ego:
             follower = self.road.neighbour_vehicles(self, lane_index)[1]
-            self.cut_ins += isinstance(follower, EgoVehicle)
+            if isinstance(follower, EgoVehicle):
+                self.cut_in_gaps.append(self.position[0] - follower.position[0] - 0.5 * (self.LENGTH + follower.LENGTH))
         self.target_lane_index = lane_index
         self.lane_changes += 1
 
@@ -429,9 +430,7 @@ def _mobil_without(v: RandomLaneChangeVehicle, new_preceding, new_following) -> 
     old_following_a = v.acceleration(ego_vehicle=old_following, front_vehicle=v)
     old_following_pred_a = v.acceleration(ego_vehicle=old_following, front_vehicle=old_preceding)
     jerk = (
-        self_pred_a
-        - self_a
-        + v.POLITENESS * (new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
+        self_pred_a - self_a + v.POLITENESS * (new_following_pred_a - new_following_a + old_following_pred_a - old_following_a)
     )
     return jerk >= v.LANE_CHANGE_MIN_ACC_GAIN
 

@@ -224,7 +224,12 @@ def test_oracle_sees_the_true_future():
     from sb3_irp.world import action_from_goal
 
     env = make(
-        "irp-traffic-v0", perfect_tracking=True, predictor="oracle", lane_change_probability=0.5, leader_probability=0.0, **ZERO_NOISE
+        "irp-traffic-v0",
+        perfect_tracking=True,
+        predictor="oracle",
+        lane_change_probability=0.5,
+        leader_probability=0.0,
+        **ZERO_NOISE,
     )
     spec = env.world_spec
     checked, cv_error = 0, 0.0
