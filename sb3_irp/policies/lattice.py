@@ -36,8 +36,12 @@ the tracked car deviates from its plan, so a plan that passes a box at touching 
 model collides in the env. With the env's ``uncertainty`` on (``spec.inflate_observation``) every ``ego_k`` and ``others_k`` is
 Minkowski-inflated with the propagated covariances ``Sigma_k`` of ``spec.covariances()`` before the
 check, as IRP+UP's predicted rollouts are. A candidate is **feasible** when no ``c_k`` or ``o_k`` is
-set along the horizon; the policy takes the feasible candidate of highest ``J``, and when none is
-feasible the one whose first collision / off-road comes last (ties: highest ``J``).
+set along the horizon; the policy takes the feasible candidate of highest ``J``. When none is feasible
+(the ego is already inside a margin, e.g. a leader braked), the candidates are re-scored against the
+participants' own boxes, and the policy takes the feasible one of highest ``J`` there, else the one whose
+first collision / off-road comes last (ties: highest ``J``). Without this second check, an ego inside a
+leader's margin saw every plan collide at the first step and took the fastest (measured: 5 of 10
+traffic episodes ended by running into a slower leader from behind).
 """
 
 from __future__ import annotations
@@ -148,8 +152,9 @@ class LatticePolicy(ReferencePolicy):
             self._cov_cache = (id(spec), ego_cov[:, :2, :2].astype(np.float32), others_cov[:, :2, :2].astype(np.float32))
         return self._cov_cache[1], self._cov_cache[2]
 
-    def score(self, world: World, spec: WorldSpec, actions: np.ndarray) -> Scores:
-        """Predicted returns and first collision/off-road of ``actions [N, 4]`` (see the module docstring)."""
+    def score(self, world: World, spec: WorldSpec, actions: np.ndarray, margins: bool = True) -> Scores:
+        """Predicted returns and first collision/off-road of ``actions [N, 4]`` (see the module docstring);
+        ``margins=False`` checks the participants' own boxes."""
         actions = np.asarray(actions, dtype=np.float32)
         n = actions.shape[0]
         h = world["others"].shape[1] - 1
@@ -160,8 +165,9 @@ class LatticePolicy(ReferencePolicy):
         p = Plan(lon=p.lon[:, None], lat=p.lat[:, None], T=p.T[:, None])
         egos = np.concatenate([ego0[:, None], advance(ego0[:, None], p, taus)], axis=1).astype(np.float32)  # [N, H+1, 9]
         others = np.swapaxes(world["others"], 0, 1).astype(np.float32)  # [H+1, K, 7]
-        grown_l = others[..., OTH_LENGTH] + 2.0 * self.margin_s
-        others = replace_fields(others, {OTH_LENGTH: grown_l, OTH_WIDTH: others[..., OTH_WIDTH] + 2.0 * self.margin_d})
+        if margins:
+            grown_l = others[..., OTH_LENGTH] + 2.0 * self.margin_s
+            others = replace_fields(others, {OTH_LENGTH: grown_l, OTH_WIDTH: others[..., OTH_WIDTH] + 2.0 * self.margin_d})
         seen = egos
         if spec.inflate_observation:
             ego_cov, others_cov = self._covariances(spec)
@@ -201,7 +207,10 @@ class LatticePolicy(ReferencePolicy):
         keep = self.continuation(world, spec) if self.keep_plan else None
         if keep is not None:
             cands = np.concatenate([cands, keep[None]], axis=0)
+        h = world["others"].shape[1] - 1
         s = self.score(world, spec, cands)
-        a = s.actions[select(s.returns, s.first_end, world["others"].shape[1] - 1)]
+        if not (s.first_end >= h).any():  # no plan keeps the margins: keep at least clear of the boxes themselves
+            s = self.score(world, spec, cands, margins=False)
+        a = s.actions[select(s.returns, s.first_end, h)]
         self._goal = np.asarray(goal_of(a, world, spec), dtype=np.float64)
         return a
