@@ -1,7 +1,8 @@
 """The IRP scenarios on highway-env. Importing this package registers the gymnasium ids.
 
 ``irp-obstacles-v0``, ``irp-traffic-v0``, ``irp-lane-change-v0``, ``irp-overtake-v0``; configure
-with ``gym.make(id, config={...})`` (keys: :func:`envs.base.irp_default_config`).
+with ``gym.make(id, config={...})`` (keys: ``envs/config.py``, ``docs/config.md``; the scenarios:
+``docs/scenarios.md``).
 """
 
 from __future__ import annotations

@@ -8,6 +8,11 @@ gymnasium id               class                  scene (counts are maxima, draw
 ``irp-lane-change-v0``     :class:`LaneChangeEnv` 5 traffic participants, target = a neighbour lane
 ``irp-overtake-v0``        :class:`OvertakeEnv`   2 parked cars in the ego lane + 3 traffic participants
 =========================  =====================  ==============================================
+
+The traffic is the same in every scenario (``envs/spawning.py`` gives the participants their roles,
+``envs/vehicles.py`` their behaviour): a slower leader in the ego lane without obstacles, traffic in the
+target lane beside the ego in scenario 3, traffic in the lane next to the parked cars in scenario 4,
+cut-ins that ignore the ego and random speed changes everywhere (``docs/scenarios.md``).
 """
 
 from __future__ import annotations
