@@ -269,7 +269,7 @@ KEYS: tuple[Key, ...] = (
     _num(
         "leader_probability",
         0.8,
-        "probability that the first participant is a slower leader in the ego lane ahead of the ego",
+        "probability that a participant is a slower leader in the target lane ahead of the ego",
         hi=1.0,
     ),
     _ivl("leader_s_range", (15.0, 45.0), "slower leader spawn: s relative to the ego start", "m"),
@@ -282,6 +282,7 @@ KEYS: tuple[Key, ...] = (
         50,
     ),
     _ivl("target_lane_s_range", (-15.0, 15.0), "target-lane traffic spawn: s relative to the ego start", "m", lo=None),
+    _ivl("target_lane_speed", (8.0, 13.0), "target-lane traffic: uniform initial and target speed", "m/s"),
     _int(
         "passing_lane_traffic",
         1,

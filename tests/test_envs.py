@@ -76,7 +76,7 @@ def test_spawn_ranges_and_counts(env_id):
             assert speeds[0] <= v.speed <= speeds[1] and v.target_speed == v.speed
             if v.role == "leader":  # a slower leader ahead in the target lane, keeping it
                 assert v.lane_change_probability == 0.0 and not v.enable_lane_change
-                assert lane_of(v.position[1]) == env.ego_lane and v.position[0] > ego.position[0]
+                assert lane_of(v.position[1]) == env.target_lane and v.position[0] > ego.position[0]
             else:
                 assert v.lane_change_probability == cfg["lane_change_probability"]
                 assert v.ignore_ego_probability == cfg["ignore_ego_probability"]
