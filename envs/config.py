@@ -269,9 +269,10 @@ KEYS: tuple[Key, ...] = (
     _num(
         "leader_probability",
         0.8,
-        "probability that a participant is a slower leader in the target lane ahead of the ego",
+        "probability that a participant is a slower leader ahead of the ego, in leader_lane",
         hi=1.0,
     ),
+    _choice("leader_lane", "target", ("target", "ego"), "the slower leader's lane: the target lane or the ego's spawn lane"),
     _ivl("leader_s_range", (15.0, 45.0), "slower leader spawn: s relative to the ego start", "m"),
     _ivl("leader_speed", (3.0, 6.0), "slower leader: uniform initial and target speed", "m/s"),
     _int(

@@ -11,7 +11,7 @@ Traffic participants take roles in this order (each from the drawn count, so the
 2. with a target lane other than the ego's (scenario 3): ``target_lane_traffic`` participants in the
    target lane within ``target_lane_s_range`` of the ego at ``target_lane_speed`` (the change needs a gap);
 3. without obstacles, with probability ``leader_probability``: a slower leader in the target lane
-   ahead of the ego (``leader_s_range``, ``leader_speed``), which keeps its lane: it must be followed or
+   (``leader_lane``) ahead of the ego (``leader_s_range``, ``leader_speed``), which keeps its lane: it must be followed or
    passed in time;
 4. the rest anywhere on the road (any lane, ``traffic_s_range``, ``traffic_speed``).
 
@@ -141,7 +141,8 @@ def traffic_roles(
         for _ in range(min(c["target_lane_traffic"], n)):
             roles.append(("target_lane", [target_lane], tuple(c["target_lane_s_range"]), tuple(c["target_lane_speed"])))
     if not obstacle_xs and len(roles) < n and rng.uniform() < c["leader_probability"]:
-        roles.append(("leader", [target_lane], tuple(c["leader_s_range"]), tuple(c["leader_speed"])))
+        lane = target_lane if c["leader_lane"] == "target" else ego_lane
+        roles.append(("leader", [lane], tuple(c["leader_s_range"]), tuple(c["leader_speed"])))
     while len(roles) < n:
         roles.append(("free", list(range(lanes)), tuple(c["traffic_s_range"]), tuple(c["traffic_speed"])))
     return roles

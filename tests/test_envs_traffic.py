@@ -134,6 +134,11 @@ def test_scenario_roles():
                 passing += 1
                 assert abs(v.lane_index[2] - env.ego_lane) == 1 and v.position[0] < parked_x
     assert passing >= 25
+    env = make("irp-lane-change-v0", leader_lane="ego", leader_probability=1.0)
+    for seed in range(10):
+        env.reset(seed=seed)
+        leaders = [v for v in traffic(env) if v.role == "leader"]
+        assert all(v.lane_index[2] == env.ego_lane != env.target_lane for v in leaders)
 
 
 def test_speed_changes_brake():
@@ -150,6 +155,7 @@ def test_speed_changes_brake():
 BAD = {
     "leader_probability": 1.5,
     "leader_s_range": [50.0, 10.0],
+    "leader_lane": "left",
     "leader_speed": [-1.0, 3.0],
     "target_lane_traffic": -1,
     "target_lane_s_range": "near",
