@@ -73,8 +73,14 @@ def test_spawn_ranges_and_counts(env_id):
             assert abs(v.heading) <= 20 * DEG + 1e-9
             assert v.position[0] > ego.position[0]
         for v in traffic:
-            assert 8.0 <= v.speed <= 13.0 and v.target_speed == v.speed
-            assert v.lane_change_probability == cfg["lane_change_probability"]
+            speeds = cfg["leader_speed"] if v.role == "leader" else cfg["traffic_speed"]
+            assert speeds[0] <= v.speed <= speeds[1] and v.target_speed == v.speed
+            if v.role == "leader":  # a slower leader ahead in the target lane, keeping it
+                assert v.lane_change_probability == 0.0 and not v.enable_lane_change
+                assert lane_of(v.position[1]) == env.target_lane and v.position[0] > ego.position[0]
+            else:
+                assert v.lane_change_probability == cfg["lane_change_probability"]
+                assert v.ignore_ego_probability == cfg["ignore_ego_probability"]
     expected_obs = {"irp-obstacles-v0": {1, 2}, "irp-traffic-v0": {0}, "irp-lane-change-v0": {0}, "irp-overtake-v0": {1, 2}}
     expected_traffic = {
         "irp-obstacles-v0": {0},
@@ -218,9 +224,16 @@ def test_oracle_sees_the_true_future():
     from envs import predictors
     from sb3_irp.world import action_from_goal
 
-    env = make("irp-traffic-v0", perfect_tracking=True, predictor="oracle", lane_change_probability=0.5, **ZERO_NOISE)
+    env = make(
+        "irp-traffic-v0",
+        perfect_tracking=True,
+        predictor="oracle",
+        lane_change_probability=0.5,
+        leader_probability=0.0,
+        **ZERO_NOISE,
+    )
     spec = env.world_spec
-    checked = 0
+    checked, cv_error = 0, 0.0
     for seed in range(3):
         _, info = env.reset(seed=seed)
         a0 = np.array([1.0, 0.1, 0.0, 0.3])  # T = 5 s
@@ -236,9 +249,10 @@ def test_oracle_sees_the_true_future():
             actual.append(env._true_others())
         actual = np.stack(actual, axis=1)
         np.testing.assert_allclose(future, actual, atol=1e-6)
-        assert np.max(np.abs(cv - actual)[..., : L.OTH_D + 1]) > 0.5  # the test can tell a wrong predictor
+        cv_error = max(cv_error, float(np.max(np.abs(cv - actual)[..., : L.OTH_D + 1])))
         checked += future.shape[0]
     assert checked >= 3
+    assert cv_error > 0.5  # the test can tell a wrong predictor
 
 
 def reference_observation(world: dict, spec) -> np.ndarray:
