@@ -181,7 +181,7 @@ def test_world_of_all_participants_save_load_and_former_name(tmp_path):
 
     def make_model():
         env = DummyVecEnv([lambda: FakeWorldEnv(spec, max_steps=12, n_others=(2, 6))])
-        kwargs = dict(horizon=0.5, buffer_size=200, learning_starts=10_000, policy_kwargs=dict(net_arch=[16]))
+        kwargs = dict(horizon=0.5, buffer_size=200, batch_size=32, learning_starts=10_000, policy_kwargs=dict(net_arch=[16]))
         return IRP("MlpPolicy", env, seed=0, compile_targets=False, **kwargs)
 
     model = make_model()

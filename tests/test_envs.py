@@ -267,9 +267,9 @@ def reference_observation(world: dict, spec) -> np.ndarray:
 def test_observation_is_observe_of_info_world(env_id, uncertainty):
     """The observation is ``observe(world at step 0)`` bit for bit, and the slow reference ``f``; the world
     holds every participant in a fixed order (``world_slots`` slots), the observation the K nearest in range."""
-    env = make(env_id, uncertainty=uncertainty, sensor_range=40.0)
+    env = make(env_id, uncertainty=uncertainty, sensor_range=20.0)
     spec = env.world_spec
-    assert spec.inflate_observation is uncertainty and spec.world_slots == 5 and spec.sensor_range == 40.0
+    assert spec.inflate_observation is uncertainty and spec.world_slots == 5 and spec.sensor_range == 20.0
     worlds, _, _, observations = _rollout_worlds(env, 30, seed=1)
     n_dropped = 0
     for w, obs in zip(worlds, observations, strict=True):

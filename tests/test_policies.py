@@ -15,6 +15,7 @@ import pytest
 from sb3_irp.policies import LaneKeeperPolicy, LatticePolicy, RandomPolicy, ZeroPolicy, goal_of, lane_centres, make_policy
 from sb3_irp.policies.lattice import select
 from sb3_irp.world import advance, ego_collides, is_offroad, plan, reward
+from sb3_irp.world import layout as L
 from sb3_irp.world.layout import EGO_D, EGO_S, EGO_S_DOT, OTH_LENGTH, OTH_WIDTH, WorldSpec
 
 SPEC = WorldSpec()
@@ -103,11 +104,11 @@ def test_lattice_keeps_the_lane_at_the_desired_speed_on_a_free_road():
 
 
 def brute_force(policy: LatticePolicy, world: dict, actions: np.ndarray, spec: WorldSpec = SPEC):
-    """Per candidate and per step, the obvious loop: ``(returns, collides, first_end)`` with the same margins."""
+    """Per candidate and per step, the obvious loop: ``(returns, collides, first_end)`` with the same margins
+    (a fixed one plus the time headway at the ego's speed of that step), the goal region and the cruise
+    value at the horizon's end."""
     h = world["others"].shape[1] - 1
-    others = world["others"].copy()
-    others[..., OTH_LENGTH] += 2 * policy.margin_s
-    others[..., OTH_WIDTH] += 2 * policy.margin_d
+    goal_s, tol = float(world["road"][L.ROAD_GOAL_S]), spec.success_lateral_tolerance
     rets, cols, ends = [], [], []
     for a in actions:
         e0 = world["ego"]
@@ -115,14 +116,25 @@ def brute_force(policy: LatticePolicy, world: dict, actions: np.ndarray, spec: W
         prev, ret, end = e0, 0.0, h
         for k in range(1, h + 1):
             e = advance(e0, p, np.float32(k * spec.dt))
-            r, c, o = reward(prev, e, others[:, k], world["mask"], world["road"], spec)
-            assert bool(c) == bool(ego_collides(e, others[:, k], world["mask"]))
+            others = world["others"][:, k].copy()
+            others[:, OTH_LENGTH] += 2 * (policy.margin_s + policy.headway * abs(float(e[L.EGO_S_DOT])))
+            others[:, OTH_WIDTH] += 2 * policy.margin_d
+            r, c, o = reward(prev, e, others, world["mask"], world["road"], spec)
+            assert bool(c) == bool(ego_collides(e, others, world["mask"]))
             assert bool(o) == bool(is_offroad(e, world["road"]))
+            off_goal = prev[L.EGO_S] < goal_s <= e[L.EGO_S] and abs(float(e[L.EGO_D])) > tol
             ret += policy.gamma ** (k - 1) * float(r)
             prev = e
-            if c or o:
+            if c or o or off_goal:
                 end = k - 1
                 break
+        if end == h and policy.tail:
+            cruise = prev.copy()
+            if goal_s - cruise[L.EGO_S] > policy.return_time * abs(float(cruise[L.EGO_S_DOT])):
+                cruise[L.EGO_D] = 0.0
+            cruise[[L.EGO_D_DOT, L.EGO_D_DDOT, L.EGO_S_DDOT]] = 0.0
+            r, _, _ = reward(cruise, cruise, np.zeros((1, 7), np.float32), np.zeros(1, np.float32), world["road"], spec)
+            ret += policy.gamma**h * float(r) / (1 - policy.gamma)
         rets.append(ret)
         cols.append(end < h)
         ends.append(end)

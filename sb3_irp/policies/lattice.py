@@ -53,7 +53,19 @@ import numpy as np
 from sb3_irp.policies.common import ReferencePolicy, World, action_of, goal_of, lane_centres
 from sb3_irp.world import Plan, advance, inflate_ego, inflate_others, plan, reward
 from sb3_irp.world._xp import replace_fields
-from sb3_irp.world.layout import EGO_S, EGO_S_DOT, OTH_LENGTH, OTH_WIDTH, ROAD_V_DES, WorldSpec
+from sb3_irp.world.layout import (
+    EGO_D,
+    EGO_D_DDOT,
+    EGO_D_DOT,
+    EGO_S,
+    EGO_S_DDOT,
+    EGO_S_DOT,
+    OTH_LENGTH,
+    OTH_WIDTH,
+    ROAD_GOAL_S,
+    ROAD_V_DES,
+    WorldSpec,
+)
 
 
 class Scores(NamedTuple):
@@ -89,6 +101,9 @@ class LatticePolicy(ReferencePolicy):
         keep_plan: bool = True,
         margin_s: float = 1.0,
         margin_d: float = 0.5,
+        headway: float = 0.4,
+        tail: bool = True,
+        return_time: float = 3.0,
     ) -> None:
         if not times or not speeds or not offsets:
             raise ValueError("the lattice needs at least one time, speed and offset")
@@ -103,6 +118,12 @@ class LatticePolicy(ReferencePolicy):
         if margin_s < 0 or margin_d < 0:
             raise ValueError(f"margins must be >= 0, got margin_s={margin_s}, margin_d={margin_d}")
         self.margin_s, self.margin_d = float(margin_s), float(margin_d)
+        if headway < 0:
+            raise ValueError(f"headway must be >= 0 s, got {headway}")
+        self.headway, self.tail = float(headway), bool(tail)
+        if return_time < 0:
+            raise ValueError(f"return_time must be >= 0 s, got {return_time}")
+        self.return_time = float(return_time)
         self._cov_cache: tuple[int, np.ndarray, np.ndarray] | None = None
         self._goal: np.ndarray | None = None  # the absolute goal of the last decision
 
@@ -117,6 +138,9 @@ class LatticePolicy(ReferencePolicy):
             "keep_plan": self.keep_plan,
             "margin_s": self.margin_s,
             "margin_d": self.margin_d,
+            "headway": self.headway,
+            "tail": self.tail,
+            "return_time": self.return_time,
         }
 
     def reset(self, seed: int | None = None) -> None:
@@ -166,22 +190,62 @@ class LatticePolicy(ReferencePolicy):
         egos = np.concatenate([ego0[:, None], advance(ego0[:, None], p, taus)], axis=1).astype(np.float32)  # [N, H+1, 9]
         others = np.swapaxes(world["others"], 0, 1).astype(np.float32)  # [H+1, K, 7]
         if margins:
-            grown_l = others[..., OTH_LENGTH] + 2.0 * self.margin_s
-            others = replace_fields(others, {OTH_LENGTH: grown_l, OTH_WIDTH: others[..., OTH_WIDTH] + 2.0 * self.margin_d})
+            # [N, H+1, K]: a fixed margin plus a time headway at the ego's speed at that step, at each end
+            grow_s = self.margin_s + self.headway * np.abs(egos[:, :, None, EGO_S_DOT])
+            grown_l = others[None, ..., OTH_LENGTH] + 2.0 * grow_s
+            grown_w = np.broadcast_to(others[None, ..., OTH_WIDTH] + 2.0 * self.margin_d, grown_l.shape)
+            others = replace_fields(
+                np.broadcast_to(others[None], (*grown_l.shape, others.shape[-1])), {OTH_LENGTH: grown_l, OTH_WIDTH: grown_w}
+            )
+        else:
+            others = others[None]
         seen = egos
         if spec.inflate_observation:
             ego_cov, others_cov = self._covariances(spec)
             seen = inflate_ego(egos, ego_cov[: h + 1], spec.uncertainty.k_sigma)
-            others = inflate_others(others, others_cov[: h + 1, None], spec.uncertainty.k_sigma)
+            others = inflate_others(others, others_cov[None, : h + 1, None], spec.uncertainty.k_sigma)
         r, collided, offroad = reward(
-            seen[:, :-1], seen[:, 1:], others[None, 1:], world["mask"][None, None], world["road"], spec
+            seen[:, :-1], seen[:, 1:], others[:, 1:], world["mask"][None, None], world["road"], spec
         )  # [N, H]
-        term = np.asarray(collided | offroad)
+        # the goal region: a plan that crosses GOAL_S farther than the success tolerance from the target
+        # lane's centre fails there (the episode ends), so it ends the predicted return like a collision
+        s_k, d_k = egos[:, 1:, EGO_S], egos[:, 1:, EGO_D]
+        goal_s = float(world["road"][ROAD_GOAL_S])
+        crossing = (s_k >= goal_s) & (egos[:, :-1, EGO_S] < goal_s)
+        off_goal = crossing & (np.abs(d_k) > spec.success_lateral_tolerance)
+        term = np.asarray(collided | offroad) | off_goal
         first_end = np.where(term.any(axis=1), np.argmax(term, axis=1), h)
         alive = np.arange(h)[None, :] <= first_end[:, None]  # the terminating step's reward counts
         discounts = self.gamma ** np.arange(h)
         returns = np.sum(np.where(alive, np.asarray(r, dtype=np.float64) * discounts, 0.0), axis=1)
+        if self.tail:
+            tail = self.cruise_value(egos[:, -1], world, spec) * self.gamma**h
+            returns = returns + np.where(first_end >= h, tail, 0.0)
         return Scores(actions, returns, first_end, term.any(axis=1), egos)
+
+    def cruise_value(self, ego_h: np.ndarray, world: World, spec: WorldSpec) -> np.ndarray:
+        """``[N]`` value of the horizon's end: cruising on at the end speed for ever, ``g(e, e) / (1 - gamma)``
+        with ``e`` the end state with zero lateral motion and accelerations on a free road (the world
+        model's reward), moved to the target lane (``d = 0``) when there is still time to get there before
+        the goal (``return_time`` at the end speed), else left at its ``d`` (the success tolerance is
+        judged at the goal: a lane change that comes too late fails; with ``d = 0`` everywhere the
+        lattice reached the goal beside the target lane in 4 of 30 validation lane-change episodes).
+
+        Without it the score ends at the 3-s prediction horizon, where passing a slower leader costs as
+        much as following it (the lateral term of the neighbour lane against the speed deficit) and
+        pays only after the return to the lane: the lattice followed 3-6 m/s leaders until the time
+        limit in 20 of its 24 failures of 30 validation traffic episodes. The value does not stop at
+        the goal: with positive rewards on the road a value that ends there prefers arriving late (all
+        30 validation traffic episodes timed out), as a learner would with a terminal goal
+        (``docs/architecture.md``, "Episode semantics").
+        """
+        zero = np.zeros_like(ego_h[:, EGO_D])
+        room = float(world["road"][ROAD_GOAL_S]) - ego_h[:, EGO_S]
+        d = np.where(room > self.return_time * np.abs(ego_h[:, EGO_S_DOT]), zero, ego_h[:, EGO_D])
+        cruise = replace_fields(ego_h, {EGO_D: d, EGO_D_DOT: zero, EGO_D_DDOT: zero, EGO_S_DDOT: zero})
+        nobody = np.zeros((1, world["others"].shape[-1]), dtype=np.float32)
+        r, _, _ = reward(cruise, cruise, nobody, np.zeros(1, dtype=np.float32), world["road"], spec)
+        return np.asarray(r, dtype=np.float64) / (1.0 - min(self.gamma, 1.0 - 1e-6))
 
     def continuation(self, world: World, spec: WorldSpec) -> np.ndarray | None:
         """The action ``[4]`` that re-plans toward the last decision's absolute goal with ``dt`` less time
