@@ -7,20 +7,9 @@ with ``gym.make(id, config={...})`` (keys: ``envs/config.py``, ``docs/config.md`
 
 from __future__ import annotations
 
-from gymnasium.envs.registration import register, registry
-
 from sb3_irp.outcomes import OUTCOMES, episode_outcome  # re-exported: envs.OUTCOMES
+from sb3_irp.registration import ENV_IDS, register_envs
 
-ENV_IDS = {
-    "irp-obstacles-v0": "envs.scenarios:ObstaclesEnv",
-    "irp-traffic-v0": "envs.scenarios:TrafficEnv",
-    "irp-lane-change-v0": "envs.scenarios:LaneChangeEnv",
-    "irp-overtake-v0": "envs.scenarios:OvertakeEnv",
-}
-
-for _id, _entry_point in ENV_IDS.items():
-    if _id not in registry:
-        # no TimeLimit wrapper: the env truncates itself after config["duration"] seconds
-        register(id=_id, entry_point=_entry_point)
+register_envs()
 
 __all__ = ["ENV_IDS", "OUTCOMES", "episode_outcome"]

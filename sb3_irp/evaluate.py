@@ -71,7 +71,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--exp-id", type=int, default=0, help="run id in the log folder (0: latest)")
     p.add_argument("--load-best", action="store_true", help="load best_model.zip of the run (from --eval-freq)")
     p.add_argument("-n", "--episodes", type=int, default=20, help="number of episodes (default: 20)")
-    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed+i (default: 0)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=20_000,
+        help="episode i is reset with seed+i (default: 20000, the validation episodes; the test episodes start at 10000)",
+    )
     p.add_argument("--stochastic", action="store_true", help="sample actions instead of the deterministic policy")
     p.add_argument("--env-kwargs", nargs="+", default=None, help="override env kwargs, rl_zoo3 style key:value")
     p.add_argument("-o", "--output", help="JSON output path (default: <model>_eval.json next to the model)")
@@ -142,7 +147,7 @@ def add_policy_arguments(parser: argparse.ArgumentParser, model_help: str) -> No
     parser.add_argument("--env", default=None, help="gymnasium id (default: the model's, else irp-obstacles-v0)")
     parser.add_argument("--config", type=json.loads, default={}, help="env config overrides (JSON)")
     parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("--seed", type=int, default=1000, help="first episode seed")
+    parser.add_argument("--seed", type=int, default=20_000, help="first episode seed (default: the validation episodes)")
 
 
 def policy_and_env(

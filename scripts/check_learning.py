@@ -17,7 +17,7 @@ none): RP passes at the default weights on seeds 0-3 (0.50, 0.20, 0.80, 0.45); I
 ``--config '{"reward": {"d": -0.05}}'``, on seeds 0 and 2 of 0-4 (0.35, 0.20), and on none of seeds
 0-3 at the default weights. With i.i.d. noise RP passed at the default weights on no seed. Details,
 diagnostics and every run: ``docs/algorithm.md`` ("Learning check"), logs in
-``results/scenario1/learning_check/``.
+``results/archive/scenario1/learning_check/``.
 """
 
 from __future__ import annotations

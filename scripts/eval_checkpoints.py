@@ -2,7 +2,7 @@
 
     python scripts/eval_checkpoints.py "irp 0.5 s=runs/s2_2e5/irp/irp-traffic-v0_1" \\
         "rp=runs/s2_2e5_rp/rp/irp-traffic-v0_1" --every 50000 -n 50 --seed 1000 \\
-        -o results/scenario2/budget/checkpoints.json --plot results/scenario2/budget/checkpoints.png
+        -o results/archive/scenario2/budget/checkpoints.json --plot results/archive/scenario2/budget/checkpoints.png
 
 Each positional argument is a zoo run folder (the one with ``rl_model_<steps>_steps.zip``, written by
 ``python -m sb3_irp.train --save-freq N``), optionally as ``LABEL=PATH``. Every checkpoint whose step
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--every", type=int, default=None, help="evaluate the checkpoints at multiples of this many steps")
     p.add_argument("--steps", type=int, nargs="+", default=None, help="evaluate the checkpoints at these step counts")
     p.add_argument("-n", "--episodes", type=int, default=50, help="held-out episodes per checkpoint (default: 50)")
-    p.add_argument("--seed", type=int, default=1000, help="episode i is reset with seed+i (default: 1000)")
+    p.add_argument("--seed", type=int, default=20_000, help="episode i is reset with seed+i (default: 20000, validation)")
     p.add_argument("-o", "--output", required=True, help="JSON path (read back to resume)")
     p.add_argument("--plot", default=None, help="PNG of the rates against steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

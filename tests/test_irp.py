@@ -398,3 +398,29 @@ def test_ddpg_baseline_unchanged_on_same_env():
     """The plain SB3 DDPG baseline runs on the same env (the comparison uses the library's algorithm)."""
     model = DDPG("MlpPolicy", venv(max_steps=20), learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16]))
     model.learn(50)
+
+
+@pytest.mark.parametrize("prediction", ["rp", "irp"])
+def test_sampled_targets_never_rank_ending_above_going_on(prediction):
+    """The invariant of the reward bounds on sampled targets, with a target critic diverged far below any
+    return: a predicted rollout that stays on the road collects rewards >= 0 and a bootstrap >= gamma^H'
+    min_return, and min_return is the most an ending pays; so staying on the road is never assigned less
+    than ending at the horizon, and a rollout that ends earlier forgoes rewards >= 0."""
+    spec = spec_small()
+    model = small_model(venv(spec, max_steps=40, n_others=(2, 3)), prediction=prediction, gamma=0.99)
+    model.learn(300)
+    lower = min_return(spec, 0.99)
+    w = spec.reward
+    assert lower == max(w.collision, w.offroad)  # the most an ending pays is the lowest clip
+    with th.no_grad():
+        for q in model.critic_target.q_networks:
+            q[-1].weight.zero_()
+            q[-1].bias.fill_(-1e4)
+        out = model._target_builder(model.replay_buffer.sample(256), model.actor_target, model.critic_target)
+    h = model._target_builder.horizon_steps
+    going_on = out.valid & ~out.ended_collision & ~out.ended_offroad
+    ended = out.valid & (out.ended_collision | out.ended_offroad)
+    assert int(going_on.sum()) > 10
+    assert th.all(out.predicted_return[going_on] >= 0.0)
+    assert th.all(out.bootstrap[going_on] >= 0.99**h * lower - 1e-4)
+    assert th.all(out.bootstrap[ended] == 0.0)
