@@ -68,6 +68,7 @@ from envs import predictors, spawning
 from envs.config import _err, irp_default_config, validate_config
 from envs.rendering import IRPViewer
 from envs.vehicles import LANE_WIDTH, EgoVehicle, RandomLaneChangeVehicle, StraightRoad
+from sb3_irp.outcomes import episode_outcome
 from sb3_irp.world import advance, evaluate, goal_from_action, observe, plan, reward
 from sb3_irp.world.layout import (
     EGO_D,
@@ -358,9 +359,11 @@ class IRPEnv(AbstractEnv):
                 is_collision=collided,
                 is_offroad=offroad,
                 is_timeout=bool(truncated and not reached),
+                is_off_lane_at_goal=bool(truncated and reached and not success),
                 final_d=float(self._true_ego[EGO_D]),
                 avg_reward_per_step=self._episode_return / self._episode_steps,
             )
+            info["outcome"] = episode_outcome(info)
         if self.render_mode == "human":
             self.render()
         return self._obs, r, terminated, truncated, info

@@ -1,8 +1,9 @@
 """How an episode of the IRP envs ends, read from its last ``info``: one outcome per episode.
 
-The envs put ``is_success``, ``is_collision``, ``is_offroad`` and ``is_timeout`` in the episode-end
-``info``; an episode that ended with none of them set reached the goal more than the success tolerance
-(1.5 m) off the lane centre. Shared by ``envs``, :mod:`sb3_irp.evaluate` and the scripts, so that all
+The envs put ``is_success``, ``is_collision``, ``is_offroad``, ``is_timeout`` and ``is_off_lane_at_goal``
+(the goal reached more than the success tolerance, 1.5 m, off the lane centre) in the episode-end
+``info``, exactly one of them true, and the outcome's name in ``info["outcome"]``; an info without the
+last flag (older logs) that has none of the others set is the off-lane outcome. Shared by ``envs``, :mod:`sb3_irp.evaluate` and the scripts, so that all
 count the same way.
 """
 

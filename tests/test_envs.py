@@ -557,3 +557,26 @@ def test_render_rgb_array_shows_the_plan():
     plan_pixels = np.all(frame == np.array([220, 30, 30], dtype=np.uint8), axis=-1).sum()
     assert plan_pixels > 50
     env.close()
+
+
+@pytest.mark.parametrize("env_id", ["irp-obstacles-v0", "irp-lane-change-v0"])
+def test_every_episode_end_carries_exactly_one_outcome(env_id):
+    """The five ways an episode ends are flags of the last info, exactly one true, and ``outcome`` names it;
+    random actions and a too-short time limit make several of them occur."""
+    seen = set()
+    for seed in range(12):
+        env = make(env_id, duration=[4.0, 16.0][seed % 2], **ZERO_NOISE)
+        env.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        done, info = False, {}
+        while not done:
+            a = rng.uniform(-1, 1, 4) if seed % 3 else np.array([1.0, 0.0, 0.0, 1.0])
+            _, _, term, trunc, info = env.step(a)
+            done = term or trunc
+            if not done:
+                assert "outcome" not in info
+        flag = {k: k for k in envs.OUTCOMES} | {"off_lane_at_goal": "is_off_lane_at_goal"}
+        assert sum(bool(info[flag[k]]) for k in envs.OUTCOMES) == 1, info
+        assert info["outcome"] == envs.episode_outcome(info) and info[flag[info["outcome"]]]
+        seen.add(info["outcome"])
+    assert len(seen) >= 2, seen
