@@ -69,7 +69,8 @@ from envs.config import _err, irp_default_config, validate_config
 from envs.rendering import IRPViewer
 from envs.vehicles import LANE_WIDTH, EgoVehicle, RandomLaneChangeVehicle, StraightRoad
 from sb3_irp.outcomes import episode_outcome
-from sb3_irp.world import advance, evaluate, goal_from_action, observe, plan, reward
+from sb3_irp.world import advance, evaluate, goal_from_action, inflate_ego, inflate_others, observe, plan, reward
+from sb3_irp.world.collision import ego_box, other_boxes
 from sb3_irp.world.layout import (
     EGO_D,
     EGO_D_DDOT,
@@ -115,7 +116,8 @@ class IRPEnv(AbstractEnv):
         for key in ("observation", "other_vehicles_type"):  # not used: custom spaces and vehicles
             config.pop(key, None)
         config.update(irp_default_config())
-        config.update({"screen_width": 800, "screen_height": 200, "scaling": 5.5, "centering_position": [0.3, 0.5]})
+        # 86 m x 17 m around the ego (the road's 12 m and a text band above it): see envs/rendering.py
+        config.update({"screen_width": 1200, "screen_height": 240, "scaling": 14.0, "centering_position": [0.25, 0.52]})
         return config
 
     def configure(self, config: dict | None) -> None:
@@ -364,6 +366,7 @@ class IRPEnv(AbstractEnv):
                 avg_reward_per_step=self._episode_return / self._episode_steps,
             )
             info["outcome"] = episode_outcome(info)
+        self._last_reward, self._last_outcome = r, info.get("outcome")  # the frame's status line only
         if self.render_mode == "human":
             self.render()
         return self._obs, r, terminated, truncated, info
@@ -524,19 +527,55 @@ class IRPEnv(AbstractEnv):
             return self.viewer.get_image()
         return None
 
-    def overlay_points(self) -> dict[str, Any]:
-        """What :class:`envs.rendering.IRPViewer` draws: the plan (highway-env ``x, y``), predictions, goal."""
-        y_ref = self._y_ref
-        plan_xy = None
+    def overlay_points(self, box_every: int = 10) -> dict[str, Any]:
+        """What :class:`envs.rendering.IRPViewer` draws, in highway-env ``x, y`` (m; ``y = d + y_ref``).
+
+        Boxes are ``[..., 5] = (x, y, heading, length, width)`` at the prediction steps
+        ``k = 0, box_every, 2 box_every, ..., H`` (``k dt`` s ahead): the others' predicted boxes
+        (``[n, M, 5]``, the present slots of ``info["world"]``) and the ego's along its current plan
+        (``advance(world ego, plan, k dt)``, ``[M, 5]``). With ``world_spec.inflate_observation`` the
+        ``*_inflated`` entries are the same boxes grown by :func:`sb3_irp.world.inflate_others` /
+        :func:`~sb3_irp.world.inflate_ego` with the step-``k`` covariances of
+        ``world_spec.covariances()`` (the Minkowski outlines of the paper's Fig. RP); else ``None``.
+        ``plan`` is the plan's centre line ``[P, 2]``, ``predictions`` the others' centres every 3 steps,
+        ``text`` the status line (time, speed, last reward, return, outcome).
+        """
+        spec, y_ref, w = self.world_spec, self._y_ref, self._world
+        steps = np.unique(np.r_[np.arange(0, spec.prediction_steps + 1, box_every), spec.prediction_steps])
+        if getattr(self, "_render_cov", (None,))[0] is not spec:  # once per world spec (0.5 ms)
+            self._render_cov = (spec, *spec.covariances())
+        _, ego_cov, others_cov = self._render_cov
+        present = w["mask"] > 0.5
+        others = w["others"][present][:, steps].astype(np.float64)  # [n, M, 7]
+        ego_states = plan_xy = None
         if self._plan is not None:
             t_end = max(float(self._plan.T), self._dt) + 0.5
-            taus = np.arange(self._dt, t_end + 1e-9, self._dt)
-            e = evaluate(self._plan, taus)
+            e = evaluate(self._plan, np.arange(self._dt, t_end + 1e-9, self._dt))
             plan_xy = np.stack([e[:, 0], e[:, 4] + y_ref], axis=-1)
-        w = self._world
-        preds = [
-            np.stack([w["others"][k, ::3, OTH_S], w["others"][k, ::3, OTH_D] + y_ref], axis=-1)
-            for k in range(w["mask"].shape[0])
-            if w["mask"][k] > 0.5
-        ]
-        return {"plan": plan_xy, "predictions": preds, "goal_x": float(self._road_vec[4]), "road_y": self.road.edges_y()}
+            ego_states = advance(w["ego"].astype(np.float64), self._plan, steps * self._dt)  # [M, 9]
+        else:
+            ego_states = w["ego"].astype(np.float64)[None]
+        shift = np.array([0.0, y_ref, 0.0, 0.0, 0.0])
+        out: dict[str, Any] = {
+            "plan": plan_xy,
+            "predictions": [np.stack([o[::3, OTH_S], o[::3, OTH_D] + y_ref], axis=-1) for o in w["others"][present]],
+            "goal_x": float(self._road_vec[4]),
+            "road_y": self.road.edges_y(),
+            "steps": steps,
+            "others_boxes": other_boxes(others) + shift,
+            "ego_boxes": ego_box(ego_states) + shift,
+            "others_inflated": None,
+            "ego_inflated": None,
+        }
+        if spec.inflate_observation:
+            k = spec.uncertainty.k_sigma
+            out["others_inflated"] = other_boxes(inflate_others(others, others_cov[steps], k)) + shift
+            out["ego_inflated"] = ego_box(inflate_ego(ego_states, ego_cov[steps[: len(ego_states)]], k)) + shift
+        text = f"t {self.time:4.1f} s   v {self.vehicle.speed * 3.6:5.1f} km/h"
+        if self._episode_steps > 0:
+            r, outcome = getattr(self, "_last_reward", float("nan")), getattr(self, "_last_outcome", None)
+            text += f"   r {r:+.2f}   return {self._episode_return:+.1f}"
+            if outcome:
+                text += f"   outcome: {outcome}"
+        out["text"] = text + ("   UP" if spec.inflate_observation else "")
+        return out

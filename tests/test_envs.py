@@ -552,7 +552,7 @@ def test_render_rgb_array_shows_the_plan():
     env.reset(seed=0)
     env.step(np.array([0.5, 0.3, 0.0, 0.5]))
     frame = env.render()
-    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[:2] == (200, 800)
+    assert frame.ndim == 3 and frame.shape == (env.config["screen_height"], env.config["screen_width"], 3)
     assert frame.std() > 10  # not blank
     plan_pixels = np.all(frame == np.array([220, 30, 30], dtype=np.uint8), axis=-1).sum()
     assert plan_pixels > 50
