@@ -96,7 +96,8 @@ def plot(cells: dict[tuple[str, str], dict], path: Path) -> None:
             y = np.array([100 * d[key] if d else np.nan for d in vals])
             lo = np.array([100 * (d[key] - d[ci][0]) if d else 0 for d in vals])
             hi = np.array([100 * (d[ci][1] - d[key]) if d else 0 for d in vals])
-            ax.bar(x + (j - 1.5) * width, y, width, yerr=[lo, hi], capsize=2, label=policy)
+            err = [np.maximum(lo, 0.0), np.maximum(hi, 0.0)]  # rounding can put a rate a hair outside its interval
+            ax.bar(x + (j - 1.5) * width, y, width, yerr=err, capsize=2, label=policy)
         ax.set_xticks(x, [s.removeprefix("irp-").removesuffix("-v0") for s in SCENARIOS])
         ax.set_title(f"{label} rate (%)")
         ax.grid(axis="y", alpha=0.3)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import csv
 import importlib.util
+import io
 import json
 from pathlib import Path
 
@@ -319,3 +321,28 @@ def test_wilson_interval():
     assert lo == 0.0 and 0.05 < hi < 0.09  # the rule of three's neighbourhood: 3/50 = 0.06
     lo, hi = module.wilson(25, 50)
     assert lo == pytest.approx(0.366, abs=2e-3) and hi == pytest.approx(0.634, abs=2e-3)
+
+
+def test_benchmark_table_collects_the_cells(tmp_path):
+    """Every ``<policy>_<env>.json`` of the folder becomes a row of its scenario's table and of the CSV, with
+    the rates in % and their intervals; a folder without cells or a broken JSON is a one-line error."""
+    module = load_script("benchmark_table.py")
+    rates = {"success_rate": 0.25, "collision_rate": 0.5, "offroad_rate": 0.0, "timeout_rate": 0.25}
+    cis = {k.replace("_rate", "_ci"): [v / 2, min(1.0, v * 2 + 0.01)] for k, v in rates.items()}
+    base = dict(episodes=4, seeds=[10000, 10001, 10002, 10003], avg_reward_per_step=0.125, off_lane_at_goal_rate=0.0)
+    base["off_lane_at_goal_ci"] = [0.0, 0.5]
+    (tmp_path / "zero_irp-traffic-v0.json").write_text(json.dumps({**base, **rates, **cis}))
+    lattice = {**base, **rates, **cis, "success_rate": 1.0, "collision_rate": 0.0}
+    lattice.update(success_ci=[0.5, 1.0], collision_ci=[0.0, 0.01])
+    (tmp_path / "lattice_irp-traffic-v0.json").write_text(json.dumps(lattice))
+    assert module.main([str(tmp_path)]) == 0
+    table = (tmp_path / "table.md").read_text()
+    assert "`irp-traffic-v0` (4 episodes" in table and "irp-obstacles-v0" not in table
+    assert "| `zero` | 25.0 [12, 51] | 50.0 [25, 100] |" in table and "| `lattice` | 100.0 [50, 100] | 0.0 [0, 1] |" in table
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "table.csv").read_text())))
+    assert [(r["policy"], r["success_rate"]) for r in rows] == [("lattice", "1.0000"), ("zero", "0.2500")]
+    assert (tmp_path / "benchmark.png").stat().st_size > 1000
+    (tmp_path / "random_irp-traffic-v0.json").write_text("{broken")
+    with pytest.raises(SystemExit, match="random_irp-traffic-v0.json is not valid JSON"):
+        module.main([str(tmp_path)])
+    assert module.main([str(tmp_path / "nothing")]) == 2
