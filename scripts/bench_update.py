@@ -91,7 +91,7 @@ def build(args):
                 **kwargs,
             )
         if name.endswith("_1g"):
-            model._target_builder.steps_per_graph = 1
+            model.target_builder.steps_per_graph = 1
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
         model.set_logger(configure(None, []))
         models[name] = model
@@ -113,7 +113,7 @@ def time_train(model, steps: int, batch: int, row_major: bool = False) -> float:
 def profile(model, batch: int, reps: int = 20) -> None:
     """Split one target computation into its pieces (prologue, re-planning steps, epilogue) and compare
     with the bare actor forwards it contains (the floor of IRP: H'-1 sequential forwards)."""
-    builder = model._target_builder
+    builder = model.target_builder
     samples = model.replay_buffer.sample(batch)
     totals: dict[str, float] = {}
     pieces = dict(builder._compiled)

@@ -7,17 +7,11 @@ Prints the success / collision / off-road / time-out / "reached the goal outside
 tolerance" rates and the mean return of the deterministic policy over ``--episodes`` evaluation
 episodes before and after training (same seeds), and exits 1 if training did not improve the success
 rate by at least ``--margin``. Two critics with the minimum as bootstrap by default (``--n-critics 1``
-is plain DDPG, whose targets diverged in these runs), and the bootstrap clipped at ``r_max / (1 -
-gamma)`` (IRP's default; ``--no-clip-bootstrap`` for the paper's target). Exploration noise is
-Ornstein-Uhlenbeck, stationary std ``--noise``, correlated over ``--noise-tau`` seconds (as in the zoo
-configs); ``--noise-type normal`` is i.i.d. Gaussian, the default before commit 207a86b.
-
-Measured on this project's CPU (30k steps, 20 evaluation episodes; the untrained policy succeeds in
-none): RP passes at the default weights on seeds 0-3 (0.50, 0.20, 0.80, 0.45); IRP passes only with
-``--config '{"reward": {"d": -0.05}}'``, on seeds 0 and 2 of 0-4 (0.35, 0.20), and on none of seeds
-0-3 at the default weights. With i.i.d. noise RP passed at the default weights on no seed. Details,
-diagnostics and every run: ``docs/algorithm.md`` ("Learning check"), logs in
-``results/archive/scenario1/learning_check/``.
+is plain DDPG), and the bootstrap clipped to the returns the reward can pay (IRP's default;
+``--no-clip-bootstrap`` for the paper's target). Exploration noise is Ornstein-Uhlenbeck, stationary
+std ``--noise``, correlated over ``--noise-tau`` seconds (as in the zoo configs); ``--noise-type
+normal`` is i.i.d. Gaussian. Why these settings: ``docs/algorithm.md``, "Choices that depart from the
+paper"; the runs that decided them: ``results/archive/investigation_log.md``.
 """
 
 from __future__ import annotations
@@ -52,7 +46,7 @@ def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) ->
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The command line of this script (``scripts/diagnose_bootstrap.py`` trains with the same settings)."""
+    """The command line of this script."""
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="irp-obstacles-v0")
     parser.add_argument("--prediction", default="irp", choices=["rp", "irp"])

@@ -330,6 +330,22 @@ def test_target_networks_are_used_for_rollouts():
     assert th.equal(y0, y1) and not th.equal(y1, y2)
 
 
+def test_critic_targets_accessor_is_the_training_target():
+    """``IRP.critic_targets(samples)`` is the target ``train()`` fits (the builder with the target
+    networks), has no graph, and another ``pi'`` passed in re-plans the rollout (IRP)."""
+    model = small_model(venv(n=1, max_steps=20), prediction="irp", learning_starts=1000)
+    model.learn(64)
+    np.random.seed(0)
+    samples = model.replay_buffer.sample(32)
+    assert model.target_builder is model._target_builder
+    out = model.critic_targets(samples)
+    with th.no_grad():
+        ref = model._target_builder(samples, model.actor_target, model.critic_target).target
+    assert th.equal(out.target, ref) and out.target.shape == (32, 1) and not out.target.requires_grad
+    other = small_model(venv(n=1, max_steps=20), prediction="irp", seed=1)
+    assert not th.equal(model.critic_targets(samples, other.actor_target).target, ref)
+
+
 # ------------------------------------------------------------------------------------ save / load
 def test_save_load_round_trip(tmp_path):
     env = venv(spec_small(inflate=True), max_steps=20)

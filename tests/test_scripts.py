@@ -1,4 +1,5 @@
-"""The diagnostic scripts under scripts/ (action gap, rule-based policy, exploration noise) on known inputs."""
+"""The scripts under scripts/ and research/ (action gap, target sweep, prediction and uncertainty errors,
+checkpoint evaluation, exploration noise) on known inputs."""
 
 from __future__ import annotations
 
@@ -15,7 +16,8 @@ envs = pytest.importorskip("envs")
 
 from sb3_irp import IRP  # noqa: E402
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+ROOT = Path(__file__).resolve().parents[1]
+RESEARCH = ("action_gap.py", "target_sweep.py", "prediction_error.py", "calibrate_uncertainty.py")
 EXACT = {
     "perfect_tracking": True,
     "localization_noise": {"position": 0.0, "heading": 0.0, "velocity": 0.0},
@@ -25,7 +27,9 @@ EXACT = {
 
 
 def load_script(name: str):
-    spec = importlib.util.spec_from_file_location(name.removesuffix(".py"), SCRIPTS / name)
+    """A script of ``scripts/`` (product) or ``research/`` (the one-off investigations) as a module."""
+    path = ROOT / ("research" if name in RESEARCH else "scripts") / name
+    spec = importlib.util.spec_from_file_location(name.removesuffix(".py"), path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -75,7 +79,7 @@ def test_action_gap_loads_a_zoo_goal_baseline_with_its_training_config(tmp_path)
 
 
 def test_action_gap_script_measures_a_known_critic():
-    """scripts/action_gap.py on a critic replaced by ``Q(s, a) = -10 (a_d - 0.5)^2``: along ``d`` the
+    """research/action_gap.py on a critic replaced by ``Q(s, a) = -10 (a_d - 0.5)^2``: along ``d`` the
     range over ``[-1, 1]`` is 22.5, every other dimension is flat, and a policy at ``a_d = -1`` is
     improvable (by more than 1) on every state."""
     module = load_script("action_gap.py")
@@ -128,7 +132,7 @@ def test_prediction_error_script_irp_predicts_the_exact_closed_loop(tmp_path, ca
 
 
 def test_target_sweep_matches_a_per_sample_reference():
-    """scripts/target_sweep.py with a one-step RP target and a constant target critic ``C``: along every
+    """research/target_sweep.py with a one-step RP target and a constant target critic ``C``: along every
     action line ``y(s, a) = R_{t,dt}(a) + gamma C``, with ``R`` the world model's first reward, which a
     per-sample numpy loop recomputes; the constant online critic is flat (spread 0, no correlation)."""
     from sb3_irp.world import advance, goal_from_action, plan, reward
@@ -212,7 +216,7 @@ def test_target_sweep_line_statistics():
 
 
 def test_calibrate_uncertainty_measures_the_others_prediction_errors(tmp_path):
-    """scripts/calibrate_uncertainty.py. Static obstacles seen without detection noise are predicted
+    """research/calibrate_uncertainty.py. Static obstacles seen without detection noise are predicted
     exactly: every error is 0 (float32) and every box covers it. With detection noise only, an obstacle's error at
     step ``k`` is ``-(n_pos + k dt n_vel)``: its RMS follows the model's initial covariance propagated
     without process noise, and the fitted acceleration std is below the model's. The least-squares fit recovers an

@@ -25,8 +25,8 @@ from torch.nn import functional as F
 from sb3_irp.common import saving
 from sb3_irp.common.errors import InputError
 from sb3_irp.common.validation import check_batch_fits, check_off_policy_args, check_seconds
-from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer
-from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, horizon_steps_from_seconds
+from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
+from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, TargetOutput, horizon_steps_from_seconds
 from sb3_irp.world import observe
 from sb3_irp.world.layout import WorldSpec
 
@@ -94,16 +94,16 @@ class IRP(DDPG):
     :param replan_period: IRP only: seconds between the target actor's re-plans inside the predicted
         rollout; each plan (``a_t``'s first) is followed for this long. ``None`` (default) is the env's
         ``dt``, the paper's IRP; ``horizon`` gives RP's target. A multiple of ``dt`` in ``[dt, horizon]``.
-        See ``docs/algorithm.md`` ("Re-planning period"). Re-planning every ``dt``, the target is nearly
-        affine in ``a_t`` (it moves the car for one ``dt``) and the actor saturates; with 0.3-1 s IRP
-        learned in our runs where the paper's choice did not ("Learning check", 11 and 13).
+        See ``docs/algorithm.md`` ("Re-planning period" and "Implementation choices"): re-planning every
+        ``dt``, the target is nearly affine in ``a_t`` (it moves the car for one ``dt``) and the actor
+        saturates at the bounds.
     :param clip_bootstrap: clip the bootstrap value ``Q'(o_{H'}, pi'(o_{H'}))`` to the returns the reward
         can pay: from above at ``r_max / (1 - gamma)`` (:func:`max_return`) and, with the reward's
         ``penalty_floor``, from below at :func:`min_return` (-5 by default). A value outside is the
-        critic's extrapolation, which fed on itself and diverged in the learning checks even with two
-        critics, upward (``docs/algorithm.md``, "Learning check", 3) and downward (IRP+UP in the
-        scenario-2 grid). Not in the paper; ``False`` is the paper's target. Needs a reward bounded above
-        (no positive penalty weight); without a floor only the upper clip applies.
+        critic's extrapolation, which can feed on itself and diverge even with two critics, upward and
+        downward (``docs/algorithm.md``, "Bootstrap clip"). Not in the paper; ``False`` is the paper's
+        target. Needs a reward bounded above (no positive penalty weight); without a floor only the
+        upper clip applies.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -331,6 +331,37 @@ class IRP(DDPG):
         assert self._world_spec is not None
         return self._world_spec
 
+    @property
+    def target_builder(self) -> TargetBuilder:
+        """The :class:`~sb3_irp.irp.targets.TargetBuilder` that computes this model's critic targets
+        (RP, IRP or IRP+UP with this model's horizon, re-planning period and bootstrap clip;
+        ``docs/algorithm.md``, "The targets"). Rebuilt by ``set_env`` and ``load``, so do not keep it
+        across them."""
+        assert self._target_builder is not None, "the targets are built in _setup_model"
+        return self._target_builder
+
+    def critic_targets(
+        self,
+        samples: WorldReplayBufferSamples,
+        actor_target: th.nn.Module | None = None,
+        critic_target: th.nn.Module | None = None,
+    ) -> TargetOutput:
+        """The critic targets ``y_t`` of a batch of buffer samples, as ``train()`` computes them, without
+        gradients: ``target`` ``[B, 1]`` and the diagnostics of :class:`~sb3_irp.irp.targets.TargetOutput`
+        (the predicted return ``sum_k gamma^k alive_k R_k``, the bootstrap, how each rollout ended).
+
+        :param samples: ``WorldReplayBufferSamples`` (``self.replay_buffer.sample(n)``)
+        :param actor_target: the policy ``pi'`` that re-plans in the predicted rollout (default: this model's
+            ``actor_target``); another model's networks evaluate the same target with another ``pi'``
+        :param critic_target: the critic ``Q'`` of the bootstrap (default: this model's ``critic_target``)
+        """
+        with th.no_grad():
+            return self.target_builder(
+                samples,
+                self.actor_target if actor_target is None else actor_target,
+                self.critic_target if critic_target is None else critic_target,
+            )
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_world_spec", "_target_builder"]
 
@@ -517,15 +548,15 @@ class IRP(DDPG):
         offroad)``, so no return exceeds ``r_max / (1 - gamma)``; with a ``penalty_floor`` none is below
         :func:`min_return`. A target outside is the critic's extrapolation feeding on itself (the
         bootstrap ``Q'(o_H', pi'(o_H'))`` at predicted states the buffer never visits, see
-        ``docs/algorithm.md``, "Learning check", 3). The upward case shows up without a clip
+        ``docs/algorithm.md``, "Bootstrap clip"). The upward case shows up without a clip
         (``clip_bootstrap=False``); a downward one also with it, when the floor is off.
         """
         if self._warned_divergence or self._world_spec is None:
             return
         upper = max_return(self._world_spec, self.gamma)
         lower = min_return(self._world_spec, self.gamma)
-        # 10 % of slack: near the bound (a policy that earns ~r_max every step), the critic's own
-        # approximation error puts single targets slightly above it (50.1-52 measured) without diverging
+        # the slack: near the bound (a policy that earns ~r_max every step), the critic's own
+        # approximation error puts single targets slightly above it without diverging
         message = None
         if upper is not None and target_max > upper + self.divergence_slack * abs(upper):
             message = f"a critic target ({target_max:.3g}) exceeds the largest achievable return "

@@ -40,8 +40,8 @@ set along the horizon; the policy takes the feasible candidate of highest ``J``.
 (the ego is already inside a margin, e.g. a leader braked), the candidates are re-scored against the
 participants' own boxes, and the policy takes the feasible one of highest ``J`` there, else the one whose
 first collision / off-road comes last (ties: highest ``J``). Without this second check, an ego inside a
-leader's margin saw every plan collide at the first step and took the fastest (measured: 5 of 10
-traffic episodes ended by running into a slower leader from behind).
+leader's margin would see every plan collide at the first step and take the fastest, running into a
+slower leader from behind.
 """
 
 from __future__ import annotations

@@ -34,7 +34,8 @@ def stack_fields(arrays: list[Array], xp=None) -> Array:
     differs: the result is a ``[..., F]`` view of a contiguous ``[F, ...]`` tensor, so every field
     ``x[..., i]`` is a contiguous block with the batch innermost. A compiled rollout step then reads
     and writes each field with unit stride and inductor vectorises its loops over the batch (row-major
-    ``[B, F]`` fields are strided, and its loops stayed scalar: ``docs/algorithm.md``, cost of an update).
+    ``[B, F]`` fields are strided, and inductor leaves such loops scalar; ``docs/algorithm.md``, "Cost of an
+    update").
     numpy arrays (the env's batch of one) are stacked as usual.
     """
     xp = xp or namespace(*arrays)

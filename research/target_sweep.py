@@ -1,15 +1,15 @@
 """Does the critic target itself favour a goal, or only the critic fitted to it? (IRP-family models)
 
-    python scripts/target_sweep.py runs/s2e/irp/irp-traffic-v0_1/irp-traffic-v0.zip --algo irp --env irp-traffic-v0
+    python research/target_sweep.py runs/s2e/irp/irp-traffic-v0_1/irp-traffic-v0.zip --algo irp --env irp-traffic-v0
 
 A trained RP/IRP actor at the bounds of its goal range sits at its own critic's optimum
-(``scripts/action_gap.py``). This script asks where that preference comes from. It drives the model's
+(``research/action_gap.py``). This script asks where that preference comes from. It drives the model's
 deterministic policy plus Gaussian noise (std ``--noise``) and keeps each visited observation with its
 world (``info["world"]``, as the replay buffer stores it). Then, per action dimension, it sweeps that
 dimension over ``--grid`` values in ``[-1, 1]``, the others at ``pi(s)``. For every action on the
 line it evaluates:
 
-* the model's own critic target ``y(s, a)`` (``model._target_builder``: RP, IRP or IRP+UP, bootstrap
+* the model's own critic target ``y(s, a)`` (``model.critic_targets``: RP, IRP or IRP+UP, bootstrap
   clip included). The first reward ``r_t`` is the world model's prediction for the swept action on the
   un-inflated world, because the env paid a reward only for the action that was taken;
 * the online critic ``Q(s, a)`` (the minimum over its critics, as the target uses).
@@ -87,7 +87,7 @@ def target_sweep(model, obs: np.ndarray, world: dict, grid: int, rollout_model=N
     ``rollout_model``: the model whose ``actor_target``/``critic_target`` the target runs and whose actor
     anchors the lines (default: ``model``); ``model``'s target builder and online critic are used either way.
     """
-    builder, spec = model._target_builder, model.world_spec
+    spec = model.world_spec
     nets = model if rollout_model is None else rollout_model
     n = len(obs)
     o = th.as_tensor(obs)
@@ -113,7 +113,7 @@ def target_sweep(model, obs: np.ndarray, world: dict, grid: int, rollout_model=N
             mask,
             road,
         )
-        t = builder(samples, nets.actor_target, nets.critic_target)
+        t = model.critic_targets(samples, nets.actor_target, nets.critic_target)
         y = t.target.reshape(n, grid)
         q = th.cat(model.critic(rep(o), a), dim=1).min(dim=1).values.reshape(n, grid)
         ends = (t.ended_collision | t.ended_offroad).reshape(n, grid)

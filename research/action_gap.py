@@ -1,7 +1,7 @@
 """How much does a trained critic's ``Q(s, a)`` depend on the action? (the action gap)
 
-    python scripts/action_gap.py MODEL.zip --config '{"policy_frequency": 5}'
-    python scripts/action_gap.py runs/s1e/ddpg/irp-obstacles-v0_1/irp-obstacles-v0.zip --algo ddpg
+    python research/action_gap.py MODEL.zip --config '{"policy_frequency": 5}'
+    python research/action_gap.py runs/s1e/ddpg/irp-obstacles-v0_1/irp-obstacles-v0.zip --algo ddpg
 
 ``--algo`` loads a zoo model (``ddpg``, ``rp``, ``irp``, ``irp_up``; not ``ddpg_control``, whose actions
 are no goals) with the env config it was trained with; without it, an ``IRP`` model of

@@ -1,14 +1,14 @@
 """Is IRP+UP's uncertainty model calibrated? The others' real prediction errors against its sigma_k.
 
-    python scripts/calibrate_uncertainty.py --untrained --env irp-traffic-v0 --episodes 20
-    python scripts/calibrate_uncertainty.py MODEL.zip --episodes 20 --json calibration.json
-    python scripts/calibrate_uncertainty.py --plot A.json B.json -o calibration.png   # figure from saved runs
+    python research/calibrate_uncertainty.py --untrained --env irp-traffic-v0 --episodes 20
+    python research/calibrate_uncertainty.py MODEL.zip --episodes 20 --json calibration.json
+    python research/calibrate_uncertainty.py --plot A.json B.json -o calibration.png   # figure from saved runs
 
 UP inflates every box by ``k_sigma`` standard deviations of a constant-velocity Kalman prediction,
 ``Sigma_{k+1} = F Sigma_k F^T + Q`` (:meth:`WorldSpec.covariances`; ``Q`` from the env's
 ``prediction_error`` accelerations). Whether that is the right size depends on how far the env's
 predictions really miss. This script drives a policy (a saved model or ``--untrained``, as
-``scripts/prediction_error.py``) through closed-loop episodes. At every decision ``t`` it matches each
+``research/prediction_error.py``) through closed-loop episodes. At every decision ``t`` it matches each
 present slot of the world's others (the env's prediction made at ``t`` from perceived states) to the
 true participant nearest to the slot's step-0 state (within ``--match-tolerance`` m). The prediction
 error ``e_k`` is that participant's true ``(s, d)`` at ``t + k`` minus the predicted ``(s, d)`` at
@@ -21,7 +21,7 @@ predicted box's axes (``u`` its heading, ``sigma_u^2 = u^T P u``, as in the coll
 calibrated Gaussian model covers ~47 % at 1 sigma and ~91 % at 2 sigma jointly on two independent axes.
 Also printed: the others' acceleration stds (``prediction_error``) whose model variance fits the
 measured mean square error best (least squares over ``k``, per axis, the initial covariance kept).
-The ego's error along its re-planned path is ``scripts/prediction_error.py``'s "ego position error";
+The ego's error along its re-planned path is ``research/prediction_error.py``'s "ego position error";
 the model's ego sigma at the horizon is printed for comparison. Last, the horizon from which the inflated
 boxes of the ego and a car centred in the neighbouring lane overlap, at 1 and 2 sigma: from then on UP's
 collision check counts every car alongside in the next lane as a predicted collision.
@@ -226,7 +226,7 @@ def print_table(summary: dict[str, Any]) -> None:
     (ms, md), (fs, fd) = summary["model_others_acc_std"], summary["fitted_others_acc_std"]
     es, ed = summary["model_ego_sigma_at_horizon"]
     print(f"others' acceleration std (m/s^2): model s {ms:.3f}, d {md:.3f}; fitted to the errors s {fs:.3f}, d {fd:.3f}")
-    print(f"model ego sigma at the horizon (m): s {es:.3f}, d {ed:.3f} (compare scripts/prediction_error.py)")
+    print(f"model ego sigma at the horizon (m): s {es:.3f}, d {ed:.3f} (compare research/prediction_error.py)")
     print(f"slots matched to a true participant: {summary['matched_slots']}, unmatched: {summary['unmatched_slots']}")
     lanes = summary.get("adjacent_lane_overlap_step")
     if lanes:

@@ -1,8 +1,8 @@
 """How well do RP and IRP predict the rewards the env then pays? (the premise of the paper's IRP, Sec. 3.3)
 
-    python scripts/prediction_error.py MODEL.zip                  # env config from the model's run folder
-    python scripts/prediction_error.py MODEL.zip --config '{"policy_frequency": 5}' --episodes 20
-    python scripts/prediction_error.py --untrained --env irp-traffic-v0
+    python research/prediction_error.py MODEL.zip                  # env config from the model's run folder
+    python research/prediction_error.py MODEL.zip --config '{"policy_frequency": 5}' --episodes 20
+    python research/prediction_error.py --untrained --env irp-traffic-v0
 
 The paper's argument for IRP: the AV re-plans every step, so RP's rewards, predicted along the plan of
 ``a_t`` held for the whole horizon, are not the rewards the AV is then paid; IRP's, predicted by
