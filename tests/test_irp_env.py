@@ -317,8 +317,8 @@ def test_rp_beats_untrained_policy_on_scenario_1():
     # measured at commit 7b9de96 with the script's (now default) OU noise: success 0.50 vs 0 after 30k steps at
     # seed 0, at the default weights (0.20 / 0.80 / 0.45 at seeds 1-3; ~4 min on 2 cores; 0.50 again at b841231,
     # with the reward's penalty floor; 0.75 at e6a542c). With i.i.d. noise RP
-    # collided in every evaluation episode at 30k and 100k steps on seeds 0-1 (docs/algorithm.md, "Learning
-    # check", 7-8)
+    # collided in every evaluation episode at 30k and 100k steps on seeds 0-1 (results/archive/
+    # investigation_log.md, sections 7-8)
     _check_learning("--prediction", "rp", "--steps", "30000", "--seed", "0")
 
 
@@ -330,6 +330,6 @@ def test_irp_with_a_replanning_period_beats_untrained_policy_on_scenario_1():
     # commit e6a542c (~10 min on 2 busy cores). Seeds 0-4 gave 0.75 / 0.45 / 0.75 / 0.30 / 0.40 at 7e18474, all above
     # the margin. The paper's IRP (re-planning every 0.1 s) is not tested here: it passed on 1 of 5 seeds (seed 3,
     # 0.65 at b841231), and that seed gave 0 at e6a542c after float-order changes only (the targets match the
-    # per-sample reference either way). No seed of it passes reliably (docs/algorithm.md, "Learning check", 12-13)
+    # per-sample reference either way). No seed of it passes reliably (results/archive/investigation_log.md, sections 12-13)
     config = '{"reward": {"d": -0.05}}'
     _check_learning("--prediction", "irp", "--replan-period", "0.3", "--steps", "30000", "--seed", "0", "--config", config)

@@ -133,7 +133,7 @@ def test_past_horizon_holds_goal_state_and_bellman_replan():
 
 
 def test_state_after_one_step_is_affine_in_the_goal_along_d_s_v():
-    """Why an IRP target is affine along d, s and v (``docs/algorithm.md``, "Learning check", 11): for a
+    """Why an IRP target is affine along d, s and v (``results/archive/investigation_log.md``, section 11): for a
     fixed ``T`` the quintics' coefficients are linear in the goal, and ``goal_from_action`` is affine in each
     of the actions' d, s and v components (the others held), so the ego after one ``dt`` along the plan is
     an affine function of that component. Along ``T`` it is not (second differences far from 0)."""

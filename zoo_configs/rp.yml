@@ -19,7 +19,7 @@ irp-obstacles-v0: &defaults
   policy: MlpPolicy
   # the original DDPG paper's actor and critic, two hidden layers of 400 and 300 units; two critics
   # whose minimum is the bootstrap value (TD3's clipped double Q): with one critic the target diverged
-  # in the learning checks (targets 1e3-1e7 above the largest possible return, docs/algorithm.md)
+  # in the learning checks (targets 1e3-1e7 above the largest possible return; docs/algorithm.md, "Two critics")
   policy_kwargs: "dict(net_arch=[400, 300], n_critics=2)"
   # one Adam learning rate for actor and critic (SB3 has one): 3e-4, between DDPG's 1e-4 (actor) and
   # 1e-3 (critic) and the common TD3/SAC default
@@ -40,7 +40,7 @@ irp-obstacles-v0: &defaults
   # exploration noise in the normalized [-1, 1] action space, correlated over ~1 s (Ornstein-Uhlenbeck,
   # stationary std 0.3, sb3_irp.noise): a goal re-planned every 0.1 s averages i.i.d. offsets away, a
   # held offset is a manoeuvre the car drives. In the learning checks it made RP learn scenario 1 at the
-  # default weights (4 of 4 seeds; 0 of 2 with i.i.d. noise; docs/algorithm.md, "Learning check", 8).
+  # default weights (4 of 4 seeds; 0 of 2 with i.i.d. noise; results/archive/investigation_log.md, section 8).
   # noise_tau is ours: rl_zoo3's plain ornstein-uhlenbeck is a random walk over an episode here
   noise_type: ornstein-uhlenbeck
   noise_std: 0.3
@@ -49,7 +49,7 @@ irp-obstacles-v0: &defaults
   horizon: 3.0
   # clip the bootstrap value Q'(o_H') to [min_return, r_max / (1 - gamma)], the returns the reward pays (not in
   # the paper; IRP's default): two critics alone still let these model-based targets diverge
-  # (docs/algorithm.md, "Learning check", 3). The baselines bootstrap at real next states with SB3's
+  # (results/archive/investigation_log.md, section 3). The baselines bootstrap at real next states with SB3's
   # DDPG, which has no such clip. -params clip_bootstrap:False gives the paper's target
   clip_bootstrap: true
   env_kwargs:
