@@ -40,7 +40,7 @@ same manoeuvre relative to where the plan starts. In tracked mode the world's eg
 (``info["world"]["ego"]``, hence the observation and what a learner stores) *is* this planning start
 state, so ``plan(world ego, goal(a))`` is the plan the env executes for ``a`` (with the bicycle's
 accelerations there, an aggressive policy's world was 10-17 m/s^2 away from its plans' start:
-``docs/algorithm.md``, "Learning check", 7). The reward is paid on the true car's state.
+``docs/algorithm.md``, "The world's ego is the planning start state"). The reward is paid on the true car's state.
 
 **Collisions** are those of the world model (oriented boxes at policy steps, as the learner sees
 them; an overlap that begins and ends between two policy steps is not detected). The ego is not

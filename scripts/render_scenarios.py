@@ -1,6 +1,6 @@
 """Save one rendered frame of each scenario (after a few goal steps, so the planned path shows).
 
-python scripts/render_scenarios.py -o results/archive/scenario.png
+python scripts/render_scenarios.py -o results/scenario.png
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ SCENARIOS = {
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("-o", "--output", default="results/archive/scenario.png")
+    parser.add_argument("-o", "--output", default="results/scenario.png")
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--steps", type=int, default=8)
     args = parser.parse_args()
