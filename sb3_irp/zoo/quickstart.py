@@ -3,8 +3,9 @@
 Runs ``python -m sb3_irp.train --algo irp_up --env irp-obstacles-v0`` with ``zoo_configs/irp_up.yml`` and a
 small budget (``-n``, default 5000 steps, with ``learning_starts`` 1000 and ``batch_size`` 64 instead of the
 paper-scale 5000 / 256 so that it fits in a few minutes on 2 CPU cores), a progress bar and two small
-evaluations; then ``python -m sb3_irp.evaluate`` on a few seeded episodes with a GIF of the first one.
-Prints where the model, the TensorBoard logs and the GIF are. Extra arguments go to ``sb3_irp.train``
+evaluations; then ``python -m sb3_irp.evaluate`` on a few seeded episodes with a GIF of the first one, and the
+training curves (reward, collision and success rate of the training episodes) as a PNG next to the
+model. Prints where the model, the TensorBoard logs, the GIF and the curves are. Extra arguments go to ``sb3_irp.train``
 (e.g. ``-- --seed 3``). The budget is far too small to learn the task: it shows the pipeline.
 """
 
@@ -63,11 +64,18 @@ def main(argv: Sequence[str] | None = None) -> None:
     with one_line_errors("sb3_irp.zoo.quickstart"):
         summary = evaluate.evaluate(["--model", str(model), "-n", str(args.episodes), "--gif", str(gif), "--gif-stride", "2"])
     tb = Path(args.log_folder) / "tensorboard" / ENV
+    from sb3_irp.zoo import plot_curves
+
+    curves = run_dir / "curves.png"
+    print(f"Plotting the training curves of {tb}")
+    if plot_curves.main([str(tb), "-o", str(curves), "--algos", ALGO]) != 0:
+        curves = None  # too short a run for a finished episode: said on stderr
     print()
     print(f"Done in {time.time() - start:.0f} s (training {trained:.0f} s).")
     print(f"  model:       {model}")
     print(f"  TensorBoard: {tb}   (tensorboard --logdir {Path(args.log_folder) / 'tensorboard'})")
     print(f"  GIF:         {gif}")
+    print(f"  curves:      {curves if curves else '(no finished training episode to plot)'}")
     print(f"  evaluation:  {summary['output']}")
     sys.stdout.flush()
 
