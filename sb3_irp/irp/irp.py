@@ -26,7 +26,7 @@ from sb3_irp.common import saving
 from sb3_irp.common.errors import InputError
 from sb3_irp.common.validation import check_batch_fits, check_off_policy_args, check_seconds
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
-from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, TargetOutput, horizon_steps_from_seconds
+from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, TargetOutput, horizon_steps_from_seconds, seconds_to_steps
 from sb3_irp.world import observe
 from sb3_irp.world.layout import WorldSpec
 
@@ -271,12 +271,7 @@ class IRP(DDPG):
             return 1
         if self.prediction != "irp":
             raise ValueError(f"replan_period is an IRP option (prediction='irp'), got prediction={self.prediction!r}")
-        try:
-            steps = int(round(float(period) / spec.dt))
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"replan_period must be a number of seconds or None, got {period!r}") from e
-        if steps < 1 or abs(steps * spec.dt - float(period)) > 1e-6 * max(1.0, float(period)):
-            raise ValueError(f"replan_period={period} s must be a positive multiple of the env's dt={spec.dt} s")
+        steps = seconds_to_steps("replan_period", period, spec.dt)
         if steps > self.horizon_steps:
             raise ValueError(f"replan_period={period} s is longer than the horizon={self.horizon} s")
         return steps

@@ -94,11 +94,20 @@ class TargetOutput(NamedTuple):
     clipped: th.Tensor  # bool: the bootstrap value Q'(o_H', .) was outside [value_min, value_max] and was clipped
 
 
+def seconds_to_steps(name: str, seconds: float, dt: float) -> int:
+    """``seconds / dt`` as a whole number ``>= 1`` of policy steps (``ValueError`` naming ``name`` otherwise)."""
+    try:
+        steps = int(round(float(seconds) / dt))
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name} must be a number of seconds, got {seconds!r}") from e
+    if steps < 1 or abs(steps * dt - float(seconds)) > 1e-6 * max(1.0, float(seconds)):
+        raise ValueError(f"{name}={seconds} s must be a positive multiple of the env's dt={dt} s")
+    return steps
+
+
 def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
     """``H' = horizon / dt`` with the checks of the IRP constructor (clear ``ValueError`` otherwise)."""
-    steps = int(round(float(horizon) / spec.dt))
-    if steps < 1 or abs(steps * spec.dt - float(horizon)) > 1e-6 * max(1.0, float(horizon)):
-        raise ValueError(f"horizon={horizon} s must be a positive multiple of the env's dt={spec.dt} s")
+    steps = seconds_to_steps("horizon", horizon, spec.dt)
     if steps > spec.prediction_steps:
         raise ValueError(
             f"horizon={horizon} s ({steps} steps) exceeds the stored prediction horizon "
