@@ -10,22 +10,12 @@ from __future__ import annotations
 import numpy as np
 
 from sb3_irp.world.layout import OTH_D, OTH_HEADING, OTH_S, OTH_V_D, OTH_V_S
+from sb3_irp.world.prediction import constant_velocity  # the world model's; re-exported
+
+__all__ = ["STATIC_SPEED", "constant_velocity", "lane_following"]
 
 #: participants slower than this (m/s) are predicted to stand still by the lane-following predictor
 STATIC_SPEED = 0.5
-
-
-def constant_velocity(others: np.ndarray, steps: int, dt: float) -> np.ndarray:
-    """Constant Frenet velocity: ``s_k = s + k dt v_s``, ``d_k = d + k dt v_d``; heading, size, velocity kept.
-
-    :param others: ``[N, 7]`` present states.
-    :return: ``[N, steps + 1, 7]``; step 0 equals ``others``.
-    """
-    tau = dt * np.arange(steps + 1, dtype=others.dtype)
-    out = np.repeat(others[:, None, :], steps + 1, axis=1)
-    out[:, :, OTH_S] += tau * others[:, None, OTH_V_S]
-    out[:, :, OTH_D] += tau * others[:, None, OTH_V_D]
-    return out
 
 
 def lane_following(others: np.ndarray, steps: int, dt: float, lane_centres: np.ndarray, tau_lateral: float) -> np.ndarray:

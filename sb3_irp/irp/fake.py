@@ -25,15 +25,7 @@ from sb3_irp.world.layout import (
     ROAD_DIM,
     WorldSpec,
 )
-
-
-def predict_constant_velocity(present: np.ndarray, steps: int, dt: float) -> np.ndarray:
-    """``[K, steps+1, 7]`` constant-velocity predictions of the present others ``[K, 7]``."""
-    k = np.arange(steps + 1, dtype=np.float64)[None, :] * dt
-    out = np.repeat(present[:, None, :], steps + 1, axis=1).astype(np.float64)
-    out[..., OTH_S] = present[:, None, OTH_S] + present[:, None, OTH_V_S] * k
-    out[..., OTH_D] = present[:, None, OTH_D] + present[:, None, OTH_V_D] * k
-    return out
+from sb3_irp.world.prediction import constant_velocity
 
 
 def random_worlds(n: int, spec: WorldSpec, rng: np.random.Generator, dtype=np.float32) -> dict[str, np.ndarray]:
@@ -62,7 +54,7 @@ def random_worlds(n: int, spec: WorldSpec, rng: np.random.Generator, dtype=np.fl
         present[:, 4] = rng.uniform(1.7, 2.0, m)
         present[:, OTH_V_S] = rng.uniform(0.0, 12.0, m)
         present[:, OTH_V_D] = rng.uniform(-0.3, 0.3, m)
-        others[i, :m] = predict_constant_velocity(present, h, spec.dt)
+        others[i, :m] = constant_velocity(np.asarray(present, dtype=np.float64), h, spec.dt)
         mask[i, :m] = 1.0
     road = np.tile(np.array([[16.7, 13.9, -6.0, 6.0, 400.0, 4.0]]), (n, 1))
     assert road.shape[1] == ROAD_DIM
@@ -104,7 +96,7 @@ class FakeWorldEnv(gym.Env):
         spec = self.world_spec
         others = np.zeros((spec.world_slots, spec.prediction_steps + 1, OTHER_DIM))
         m = len(self._others)
-        others[:m] = predict_constant_velocity(self._others, spec.prediction_steps, spec.dt)
+        others[:m] = constant_velocity(np.asarray(self._others, dtype=np.float64), spec.prediction_steps, spec.dt)
         mask = np.zeros(spec.world_slots)
         mask[:m] = 1.0
         return {
