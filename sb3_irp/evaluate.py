@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_irp.common.io import atomic_write
 from sb3_irp.outcomes import OUTCOMES, episode_outcome
 from sb3_irp.policies import POLICIES, ReferencePolicy, make_policy
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError, register
@@ -290,19 +291,12 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def write_json_atomic(path: str, data: dict[str, Any]) -> None:
-    """Write ``data`` as JSON to ``path`` through a temporary file in the same folder and a rename, so that a
-    reader never sees a half-written file and an interrupted run leaves the previous file intact."""
+    """Write ``data`` as JSON to ``path`` (folders created) through :func:`sb3_irp.common.io.atomic_write`:
+    a reader never sees a half-written file and an interrupted run leaves the previous file intact."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, default=str)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_write(target, "w", encoding="utf-8") as f:
+        json.dump(data, f, indent=2, default=str)
 
 
 def write_gif(path: str, frames: list[np.ndarray], fps: float) -> None:
