@@ -176,18 +176,24 @@ class LatticePolicy(ReferencePolicy):
             self._cov_cache = (id(spec), ego_cov[:, :2, :2].astype(np.float32), others_cov[:, :2, :2].astype(np.float32))
         return self._cov_cache[1], self._cov_cache[2]
 
-    def score(self, world: World, spec: WorldSpec, actions: np.ndarray, margins: bool = True) -> Scores:
-        """Predicted returns and first collision/off-road of ``actions [N, 4]`` (see the module docstring);
-        ``margins=False`` checks the participants' own boxes."""
-        actions = np.asarray(actions, dtype=np.float32)
+    def rollout(self, world: World, spec: WorldSpec, actions: np.ndarray) -> np.ndarray:
+        """``[N, H+1, 9]``: the ego along the plan of each action ``[N, 4]`` (not inflated), from the world's ego."""
         n = actions.shape[0]
         h = world["others"].shape[1] - 1
         ego0 = np.broadcast_to(world["ego"].astype(np.float32), (n, world["ego"].shape[-1]))
-        goals = goal_of(actions, {**world, "ego": ego0}, spec)
-        p = plan(ego0, goals)
+        p = plan(ego0, goal_of(actions, {**world, "ego": ego0}, spec))
         taus = (spec.dt * np.arange(1, h + 1)).astype(np.float32)
         p = Plan(lon=p.lon[:, None], lat=p.lat[:, None], T=p.T[:, None])
-        egos = np.concatenate([ego0[:, None], advance(ego0[:, None], p, taus)], axis=1).astype(np.float32)  # [N, H+1, 9]
+        return np.concatenate([ego0[:, None], advance(ego0[:, None], p, taus)], axis=1).astype(np.float32)
+
+    def score(
+        self, world: World, spec: WorldSpec, actions: np.ndarray, margins: bool = True, egos: np.ndarray | None = None
+    ) -> Scores:
+        """Predicted returns and first collision/off-road of ``actions [N, 4]`` (see the module docstring);
+        ``margins=False`` checks the participants' own boxes; ``egos``: their :meth:`rollout`, if at hand."""
+        actions = np.asarray(actions, dtype=np.float32)
+        h = world["others"].shape[1] - 1
+        egos = self.rollout(world, spec, actions) if egos is None else egos
         others = np.swapaxes(world["others"], 0, 1).astype(np.float32)  # [H+1, K, 7]
         if margins:
             # [N, H+1, K]: a fixed margin plus a time headway at the ego's speed at that step, at each end
@@ -228,16 +234,15 @@ class LatticePolicy(ReferencePolicy):
         with ``e`` the end state with zero lateral motion and accelerations on a free road (the world
         model's reward), moved to the target lane (``d = 0``) when there is still time to get there before
         the goal (``return_time`` at the end speed), else left at its ``d`` (the success tolerance is
-        judged at the goal: a lane change that comes too late fails; with ``d = 0`` everywhere the
-        lattice reached the goal beside the target lane in 4 of 30 validation lane-change episodes).
+        judged at the goal: a lane change that comes too late fails).
 
         Without it the score ends at the 3-s prediction horizon, where passing a slower leader costs as
         much as following it (the lateral term of the neighbour lane against the speed deficit) and
-        pays only after the return to the lane: the lattice followed 3-6 m/s leaders until the time
-        limit in 20 of its 24 failures of 30 validation traffic episodes. The value does not stop at
-        the goal: with positive rewards on the road a value that ends there prefers arriving late (all
-        30 validation traffic episodes timed out), as a learner would with a terminal goal
-        (``docs/architecture.md``, "Episode semantics").
+        pays only after the return to the lane, so the lattice follows slow leaders to the time limit.
+        The value does not stop at the goal: with positive rewards on the road a value that ends there
+        prefers arriving late, as a learner would with a terminal goal (``docs/architecture.md``,
+        "Episode semantics"). The measurements behind each choice: ``docs/scenarios.md``, "What the
+        lattice needed".
         """
         zero = np.zeros_like(ego_h[:, EGO_D])
         room = float(world["road"][ROAD_GOAL_S]) - ego_h[:, EGO_S]
@@ -274,7 +279,7 @@ class LatticePolicy(ReferencePolicy):
         h = world["others"].shape[1] - 1
         s = self.score(world, spec, cands)
         if not (s.first_end >= h).any():  # no plan keeps the margins: keep at least clear of the boxes themselves
-            s = self.score(world, spec, cands, margins=False)
+            s = self.score(world, spec, cands, margins=False, egos=s.egos)
         a = s.actions[select(s.returns, s.first_end, h)]
         self._goal = np.asarray(goal_of(a, world, spec), dtype=np.float64)
         return a
