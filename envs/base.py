@@ -224,7 +224,8 @@ class IRPEnv(AbstractEnv):
         self._dt = spec.dt
         self._dt_sim = 1.0 / c["simulation_frequency"]
         self._sub_taus = self._dt_sim * np.arange(1, self._n_sub + 1, dtype=np.float64)
-        self._ego_cov0, self._others_cov0 = (cov[0] for cov in spec.covariances())
+        # [H+1, 4, 4] propagated covariances (state-independent): step 0 for the observation, all for the frames
+        self._ego_cov, self._others_cov = spec.covariances()
         self._traffic_rng = np.random.default_rng(int(rng.integers(2**63)))
         self._noise_rng = np.random.default_rng(int(rng.integers(2**63)))
         loc, det = c["localization_noise"], c["detection_noise"]
@@ -277,6 +278,7 @@ class IRPEnv(AbstractEnv):
         self._plan_next = None  # [8] evaluation of the current plan at dt: derivatives for the next start
         self._episode_return = 0.0
         self._episode_steps = 0
+        self._last_reward, self._last_outcome = float("nan"), None  # the frame's status line
         self._true_ego = ego.frenet(self._y_ref, np.empty(EGO_DIM))
         self._perceive()
 
@@ -468,7 +470,7 @@ class IRPEnv(AbstractEnv):
         ego32 = ego.astype(np.float32)
         self._world = {"ego": ego32, "others": others, "mask": mask, "road": self._road_vec.copy()}
         self._obs = np.asarray(
-            observe(ego32, others[:, 0], mask, self._road_vec, spec, self._ego_cov0, self._others_cov0), dtype=np.float32
+            observe(ego32, others[:, 0], mask, self._road_vec, spec, self._ego_cov[0], self._others_cov[0]), dtype=np.float32
         )
 
     def _oracle_future(self) -> np.ndarray:
@@ -542,9 +544,7 @@ class IRPEnv(AbstractEnv):
         """
         spec, y_ref, w = self.world_spec, self._y_ref, self._world
         steps = np.unique(np.r_[np.arange(0, spec.prediction_steps + 1, box_every), spec.prediction_steps])
-        if getattr(self, "_render_cov", (None,))[0] is not spec:  # once per world spec (0.5 ms)
-            self._render_cov = (spec, *spec.covariances())
-        _, ego_cov, others_cov = self._render_cov
+        ego_cov, others_cov = self._ego_cov, self._others_cov
         present = w["mask"] > 0.5
         others = w["others"][present][:, steps].astype(np.float64)  # [n, M, 7]
         ego_states = plan_xy = None
@@ -573,9 +573,8 @@ class IRPEnv(AbstractEnv):
             out["ego_inflated"] = ego_box(inflate_ego(ego_states, ego_cov[steps[: len(ego_states)]], k)) + shift
         text = f"t {self.time:4.1f} s   v {self.vehicle.speed * 3.6:5.1f} km/h"
         if self._episode_steps > 0:
-            r, outcome = getattr(self, "_last_reward", float("nan")), getattr(self, "_last_outcome", None)
-            text += f"   r {r:+.2f}   return {self._episode_return:+.1f}"
-            if outcome:
-                text += f"   outcome: {outcome}"
+            text += f"   r {self._last_reward:+.2f}   return {self._episode_return:+.1f}"
+            if self._last_outcome:
+                text += f"   outcome: {self._last_outcome}"
         out["text"] = text + ("   UP" if spec.inflate_observation else "")
         return out
