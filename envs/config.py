@@ -170,66 +170,52 @@ def _group(name: str, doc: str, *fields: Key) -> Key:
     return Key(name, "group", None, doc, fields=tuple(fields))
 
 
-def _dataclass_group(
-    name: str, doc: str, cls: type, units: dict[str, str], docs: dict[str, str], bounds: dict[str, tuple]
-) -> Key:
-    fields = []
+def _dataclass_group(name: str, doc: str, cls: type, fields: dict[str, tuple[str, str, tuple]]) -> Key:
+    """A group of the fields of dataclass ``cls``, defaults from the dataclass: ``fields[f] = (doc, unit,
+    (lo, hi, lo_open))`` for every field ``f``; a field typed ``... | None`` also accepts ``None``."""
+    keys = []
     for f in dataclasses.fields(cls):
-        default = f.default
-        lo, hi, lo_open = bounds.get(f.name, (None, None, False))
-        kind = "optional_number" if default is None or f.name == "penalty_floor" else "number"
-        fields.append(Key(f.name, kind, default, docs[f.name], units.get(f.name, ""), lo, hi, lo_open))
-    return _group(name, doc, *fields)
+        fdoc, unit, (lo, hi, lo_open) = fields[f.name]
+        kind = "optional_number" if f.default is None or "None" in str(f.type) else "number"
+        keys.append(Key(f.name, kind, f.default, fdoc, unit, lo, hi, lo_open))
+    return _group(name, doc, *keys)
 
 
-_REWARD_DOCS = {
-    "lat_acc": "weight of |lateral acceleration|",
-    "lat_jerk": "weight of |lateral jerk|",
-    "long_acc": "weight of |longitudinal acceleration|",
-    "long_jerk": "weight of |longitudinal jerk|",
-    "d": "weight of |d| from the target lane centre",
-    "v": "weight of |s_dot - v_des|",
-    "no_collision": "reward of a step without collision",
-    "collision": "reward of a colliding step (ends the episode)",
-    "offroad": "reward of a step off the road (ends the episode)",
-    "penalty_floor": "lower bound of the summed penalties per step (<= 0); with it a step on the road pays "
-    "no_collision * exp(max(P, floor) / no_collision) > 0 and an ending its outcome alone; None: the paper's "
-    "unbounded linear reward",
+_ANY = (None, None, False)
+_POSITIVE = (0.0, None, True)
+_NON_NEGATIVE = (0.0, None, False)
+#: RewardWeights fields: (doc, unit, bounds)
+_REWARD_FIELDS = {
+    "lat_acc": ("weight of |lateral acceleration|", "1/(m/s^2)", _ANY),
+    "lat_jerk": ("weight of |lateral jerk|", "1/(m/s^3)", _ANY),
+    "long_acc": ("weight of |longitudinal acceleration|", "1/(m/s^2)", _ANY),
+    "long_jerk": ("weight of |longitudinal jerk|", "1/(m/s^3)", _ANY),
+    "d": ("weight of |d| from the target lane centre", "1/m", _ANY),
+    "v": ("weight of |s_dot - v_des|", "1/(m/s)", _ANY),
+    "no_collision": ("reward of a step without collision", "", _ANY),
+    "collision": ("reward of a colliding step (ends the episode)", "", _ANY),
+    "offroad": ("reward of a step off the road (ends the episode)", "", _ANY),
+    "penalty_floor": (
+        "lower bound of the summed penalties per step (<= 0); with it a step on the road pays "
+        "no_collision * exp(max(P, floor) / no_collision) > 0 and an ending its outcome alone; None: the paper's "
+        "unbounded linear reward",
+        "",
+        (None, 0.0, False),
+    ),
 }
-_REWARD_UNITS = {
-    "lat_acc": "1/(m/s^2)",
-    "lat_jerk": "1/(m/s^3)",
-    "long_acc": "1/(m/s^2)",
-    "long_jerk": "1/(m/s^3)",
-    "d": "1/m",
-    "v": "1/(m/s)",
-}
-_ACTION_DOCS = {
-    "t_min": "shortest goal time T",
-    "t_max": "longest goal time T",
-    "d_max": "lateral goals reach at most d_max from the target lane centre (and stay within the drivable width)",
-    "v_max": "goal speed range [0, v_max]",
-    "ds_ratio": "longitudinal goal offset, fraction of the constant-acceleration distance",
-    "ds_margin": "longitudinal goal offset, constant part",
-    "edge_margin": "room between the car's side and the road edge at the widest lateral goal",
-}
-_ACTION_UNITS = {
-    "t_min": "s",
-    "t_max": "s",
-    "d_max": "m",
-    "v_max": "m/s",
-    "ds_ratio": "",
-    "ds_margin": "m",
-    "edge_margin": "m",
-}
-_ACTION_BOUNDS = {
-    "t_min": (0.0, None, True),
-    "t_max": (0.0, None, True),
-    "d_max": (0.0, None, True),
-    "v_max": (0.0, None, True),
-    "ds_ratio": (0.0, None, False),
-    "ds_margin": (0.0, None, False),
-    "edge_margin": (0.0, None, False),
+#: ActionRanges fields: (doc, unit, bounds)
+_ACTION_FIELDS = {
+    "t_min": ("shortest goal time T", "s", _POSITIVE),
+    "t_max": ("longest goal time T", "s", _POSITIVE),
+    "d_max": (
+        "lateral goals reach at most d_max from the target lane centre (and stay within the drivable width)",
+        "m",
+        _POSITIVE,
+    ),
+    "v_max": ("goal speed range [0, v_max]", "m/s", _POSITIVE),
+    "ds_ratio": ("longitudinal goal offset, fraction of the constant-acceleration distance", "", _NON_NEGATIVE),
+    "ds_margin": ("longitudinal goal offset, constant part", "m", _NON_NEGATIVE),
+    "edge_margin": ("room between the car's side and the road edge at the widest lateral goal", "m", _NON_NEGATIVE),
 }
 
 #: every key of the IRP environment, in the order of the docs table
@@ -376,20 +362,10 @@ KEYS: tuple[Key, ...] = (
         _num("acceleration_d", 0.5, "lateral", "m/s^2"),
     ),
     _dataclass_group(
-        "reward",
-        "RewardWeights of sb3_irp.world.layout (the paper's Eq. reward)",
-        RewardWeights,
-        _REWARD_UNITS,
-        _REWARD_DOCS,
-        {"penalty_floor": (None, 0.0, False)},
+        "reward", "RewardWeights of sb3_irp.world.layout (the paper's Eq. reward)", RewardWeights, _REWARD_FIELDS
     ),
     _dataclass_group(
-        "action_ranges",
-        "ActionRanges of sb3_irp.world.layout (goal action -> (T, d, s, s_dot))",
-        ActionRanges,
-        _ACTION_UNITS,
-        _ACTION_DOCS,
-        _ACTION_BOUNDS,
+        "action_ranges", "ActionRanges of sb3_irp.world.layout (goal action -> (T, d, s, s_dot))", ActionRanges, _ACTION_FIELDS
     ),
     _group(
         "control_ranges",
