@@ -388,7 +388,7 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
         if self._ignore_ego:
             follower = self.road.neighbour_vehicles(self, lane_index)[1]
             if isinstance(follower, EgoVehicle):
-                self.cut_in_gaps.append(self.position[0] - follower.position[0] - 0.5 * (self.LENGTH + follower.LENGTH))
+                self.cut_in_gaps.append(self._gap_ahead_of(follower))
         self.target_lane_index = lane_index
         self.lane_changes += 1
 
@@ -396,11 +396,13 @@ class RandomLaneChangeVehicle(_FastLaneMixin, IDMVehicle):
         """New leader and follower in ``lane_index``; while ignoring the ego, an ego follower is dropped
         (``None``) if the bumper gap ahead of it is at least :attr:`cut_in_gap`."""
         preceding, following = self.road.neighbour_vehicles(self, lane_index)
-        if self._ignore_ego and isinstance(following, EgoVehicle):
-            gap = self.position[0] - following.position[0] - 0.5 * (self.LENGTH + following.LENGTH)
-            if gap >= self.cut_in_gap:
-                following = None
+        if self._ignore_ego and isinstance(following, EgoVehicle) and self._gap_ahead_of(following) >= self.cut_in_gap:
+            following = None
         return preceding, following
+
+    def _gap_ahead_of(self, follower) -> float:
+        """Bumper-to-bumper gap (m) between ``follower`` and this vehicle ahead of it."""
+        return self.position[0] - follower.position[0] - 0.5 * (self.LENGTH + follower.LENGTH)
 
     def _safe_change(self, lane_index) -> bool:
         """MOBIL's safety criterion alone: no one (incl. self) must brake harder than allowed."""
