@@ -209,8 +209,10 @@ def run_episode(
     step's ``info["world"]`` with the env's ``world_spec`` (``deterministic`` does not apply).
 
     ``frames`` (a list) collects ``env.render()`` every ``stride`` steps and at the end. ``trace=True``
-    also returns ``worlds`` (``info["world"]`` at every decision ``s_t``), ``last_world``, ``actions``
-    ``[T, A]`` and ``rewards`` ``[T]``, for scripts that replay an episode through the world model.
+    also returns ``worlds`` (``info["world"]`` at every decision ``s_t``), ``last_world``, ``observations``
+    ``[T, ...]`` (the observation ``o_t`` each action was chosen from), ``last_obs`` (``o_T``), ``actions``
+    ``[T, A]`` (as sent to the env) and ``rewards`` ``[T]``, for scripts that replay an episode through the
+    world model or a critic.
     ``probe(env)``, if given, is called at every decision and after the last step; its results are
     returned as ``probes`` (``T + 1`` entries), e.g. the true state the env hides behind its noise.
     """
@@ -224,6 +226,7 @@ def run_episode(
     if frames is not None:
         frames.append(env.render())
     worlds: list[Any] = []
+    observations: list[np.ndarray] = []
     probes: list[Any] = []
     actions: list[np.ndarray] = []
     rewards: list[float] = []
@@ -232,6 +235,7 @@ def run_episode(
     while not done:
         if trace:
             worlds.append(info["world"])
+            observations.append(np.array(obs, copy=True))
         if probe is not None:
             probes.append(probe(env))
         if reference:
@@ -261,7 +265,14 @@ def run_episode(
         "avg_reward_per_step": values["avg_reward_per_step"],
     }
     if trace:
-        out.update(worlds=worlds, last_world=info["world"], actions=np.stack(actions), rewards=np.asarray(rewards))
+        out.update(
+            worlds=worlds,
+            last_world=info["world"],
+            observations=np.stack(observations),
+            last_obs=np.array(obs, copy=True),
+            actions=np.stack(actions),
+            rewards=np.asarray(rewards),
+        )
     if probe is not None:
         out["probes"] = [*probes, probe(env)]
     return out
