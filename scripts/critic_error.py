@@ -98,16 +98,18 @@ def measure(path: str, label: str | None, args: argparse.Namespace, env_kwargs: 
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
-    head = f"{'model':<16} {'env':<20} {'n':>6} {'excl':>5} {'Q-G':>8} {'|Q-G|':>8} {'Q0-G':>8} {'|Q0-G|':>8} {'mean G':>8} {'succ':>5}"
-    print(head)
+    cols = ("n", "excl", "Q-G", "|Q-G|", "Q0-G", "|Q0-G|", "mean G")
+    print(f"{'model':<16} {'env':<20} " + " ".join(f"{c:>8}" for c in cols) + f" {'succ':>5}")
     for r in results:
         s = r["summary"]
         print(
-            f"{r['label']:<16} {r['env']:<20} {s['n']:>6} {s['excluded']:>5} {s['mean_error']:>8.3f} {s['mean_abs_error']:>8.3f} "
-            f"{s['q0_mean_error']:>8.3f} {s['q0_mean_abs_error']:>8.3f} {s['mean_g']:>8.3f} {r['success_rate']:>5.2f}"
+            f"{r['label']:<16} {r['env']:<20} {s['n']:>8} {s['excluded']:>8} {s['mean_error']:>8.3f} "
+            f"{s['mean_abs_error']:>8.3f} {s['q0_mean_error']:>8.3f} {s['q0_mean_abs_error']:>8.3f} "
+            f"{s['mean_g']:>8.3f} {r['success_rate']:>5.2f}"
         )
         for outcome, o in s["by_outcome"].items():
-            print(f"  {outcome:<34} {o['n']:>6} {'':>5} {o['mean_error']:>8.3f} {o['mean_abs_error']:>8.3f}   ({o['episodes']} episodes)")
+            row = f"  {outcome:<35} {o['n']:>8} {'':>8} {o['mean_error']:>8.3f} {o['mean_abs_error']:>8.3f}"
+            print(f"{row}   ({o['episodes']} episodes)")
 
 
 def main(argv: list[str] | None = None) -> int:
