@@ -14,12 +14,13 @@ out="results/validation/$study/$label/$env_id"
 mkdir -p "$logs" "$out"
 export OMP_NUM_THREADS=1
 cmd=(python -m sb3_irp.train --algo "$algo" --env "$env_id" -n "$n" --seed "$seed" -f "$logs" --verbose 0 "$@")
+commit=$(git rev-parse --short HEAD)
 start=$(date +%s)
 "${cmd[@]}" > "$logs/${env_id}_seed$seed.log" 2>&1
 trained=$(( $(date +%s) - start ))
 run=$(ls -td "$logs/$algo/${env_id}"_* | head -1)
 python -m sb3_irp.evaluate --model "$run/$env_id.zip" -n "$episodes" --seed 20000 --no-progress \
   -o "$out/seed$seed.json" > "$logs/${env_id}_seed${seed}_eval.log" 2>&1
-printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$(date -u +%FT%TZ)" "$(git rev-parse --short HEAD)" "$label" "$env_id" \
+printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$(date -u +%FT%TZ)" "$commit" "$label" "$env_id" \
   "$seed" "$n" "$trained" "${cmd[*]}" >> "results/validation/$study/runs.tsv"
 tail -1 "$logs/${env_id}_seed${seed}_eval.log"
