@@ -1,5 +1,8 @@
-"""``python -m sb3_irp.zoo.quickstart``: a short IRP+UP training run on scenario 1, then a GIF of the agent.
+"""``python -m sb3_irp.zoo.quickstart``: a pretrained IRP+UP agent in traffic, then a short training run.
 
+First, if the repository ships a pretrained model (``results/models/irp_up-irp-traffic-v0.zip``, see
+``results/models/README.md``), it is evaluated on a few validation episodes (seeds from 20000) and a GIF of
+the first one it succeeds in is written: the product working. Then the training demo:
 Runs ``python -m sb3_irp.train --algo irp_up --env irp-obstacles-v0`` with ``zoo_configs/irp_up.yml`` and a
 small budget (``-n``, default 5000 steps, with ``learning_starts`` 1000 and ``batch_size`` 64 instead of the
 paper-scale 5000 / 256 so that it fits in a few minutes on 2 CPU cores), a progress bar and two small
@@ -19,6 +22,33 @@ from pathlib import Path
 
 ALGO = "irp_up"
 ENV = "irp-obstacles-v0"
+#: the shipped model shown first (``results/models/`` next to the package in a source checkout)
+PRETRAINED = Path(__file__).resolve().parents[2] / "results" / "models" / "irp_up-irp-traffic-v0.zip"
+
+
+def show_pretrained(model: Path, out_dir: Path, tries: int = 10) -> dict | None:
+    """Evaluate ``model`` on ``tries`` validation episodes and GIF the first success (else the first episode).
+
+    Returns the evaluation summary with the GIF's path under ``"gif"``, or None if ``model`` does not exist.
+    """
+    from sb3_irp import evaluate
+
+    if not model.is_file():
+        print(f"No pretrained model at {model}: skipping the pretrained demo.")
+        return None
+    out_dir.mkdir(parents=True, exist_ok=True)
+    print(f"Evaluating the pretrained model {model} on {tries} validation episodes")
+    summary = evaluate.evaluate(
+        ["--model", str(model), "-n", str(tries), "--no-progress", "-o", str(out_dir / "pretrained_eval.json")]
+    )
+    episodes = summary["per_episode"]
+    shown = next((e for e in episodes if e["is_success"]), episodes[0])
+    gif = out_dir / "pretrained.gif"
+    evaluate.evaluate(
+        ["--model", str(model), "-n", "1", "--seed", str(shown["seed"]), "--no-progress", "--gif", str(gif),
+         "--gif-stride", "2", "-o", str(out_dir / "pretrained_gif_episode.json")]
+    )  # fmt: skip
+    return {**summary, "gif": str(gif), "gif_outcome": shown["outcome"]}
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -27,6 +57,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("-f", "--log-folder", default="logs", help="rl_zoo3 log folder (default: logs)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")
     p.add_argument("--episodes", type=int, default=5, help="evaluation episodes after training (default: 5)")
+    p.add_argument("--pretrained", type=Path, default=PRETRAINED, help="pretrained model shown first")
     p.add_argument("train_args", nargs=argparse.REMAINDER, help="extra sb3_irp.train arguments after --")
     args = p.parse_args(argv)
     extra = [a for a in args.train_args if a != "--"]
@@ -36,6 +67,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     from sb3_irp import evaluate, train
     from sb3_irp.zoo.cli import one_line_errors
+
+    pretrained = show_pretrained(args.pretrained, Path(args.log_folder) / "pretrained")
 
     learning_starts = min(1000, max(args.n_timesteps // 5, 1))
     train_argv = [
@@ -72,11 +105,17 @@ def main(argv: Sequence[str] | None = None) -> None:
         curves = None  # too short a run for a finished episode: said on stderr
     print()
     print(f"Done in {time.time() - start:.0f} s (training {trained:.0f} s).")
-    print(f"  model:       {model}")
+    if pretrained is not None:
+        print(
+            f"  pretrained:  {pretrained['gif']}   (GIF of the pretrained IRP+UP agent, outcome {pretrained['gif_outcome']};"
+            f" success {pretrained['success_rate']:.0%} on {pretrained['episodes']} validation episodes)"
+        )
+    print("  demo run (too short to learn the task; it shows the pipeline):")
+    print(f"  model:       {model}   (the demo's trained agent)")
     print(f"  TensorBoard: {tb}   (tensorboard --logdir {Path(args.log_folder) / 'tensorboard'})")
-    print(f"  GIF:         {gif}")
-    print(f"  curves:      {curves if curves else '(no finished training episode to plot)'}")
-    print(f"  evaluation:  {summary['output']}")
+    print(f"  GIF:         {gif}   (the demo agent's first evaluation episode)")
+    print(f"  curves:      {curves if curves else '(no finished training episode to plot)'}   (training curves)")
+    print(f"  evaluation:  {summary['output']}   (outcome rates with intervals, per episode)")
     sys.stdout.flush()
 
 
