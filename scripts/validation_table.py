@@ -1,0 +1,232 @@
+"""Tables and curves of a method-study folder written by ``scripts/validation_run.sh``.
+
+    python scripts/validation_table.py results/validation/period --export-curves logs/validation/period
+    python scripts/validation_table.py results/validation/period          # from the committed files alone
+
+Reads ``<study>/<label>/<env>/seed<k>.json`` (``sb3_irp.evaluate`` on the validation episodes) and
+``<study>/runs.tsv`` (command, commit, budget and training seconds of each run) and writes
+
+* ``table.md`` / ``table.csv``: per label and scenario, the number of seeds, the mean over seeds of the
+  success, collision, off-road and time-out rates and of the reward per step, the per-seed success rates,
+  a 95 % Student-t interval of the mean success over seeds (seeds are the unit of replication; the
+  evaluation episodes of one seed are not independent replications of training), and the mean training
+  minutes;
+* ``curves.png``: the training success rate (rolling window of the last 100 training episodes, the
+  ``rollout/success_rate`` of :class:`sb3_irp.callbacks.EpisodeMetricsCallback`) against **driving hours**
+  (env steps / policy frequency: a 5-Hz step drives 0.2 s), mean over seeds with the min-max band.
+
+``--export-curves LOGS`` first reads the TensorBoard runs under ``LOGS/<label>/tensorboard`` and writes
+``<study>/<label>/<env>/seed<k>_curve.csv`` (env steps, driving hours, reward per step, collision and
+success rate), small files that are committed so that the figure needs no TensorBoard folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import re
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from sb3_irp.common.io import write_text
+
+METRICS = ("avg_reward_per_step", "collision_rate", "success_rate")
+RATES = ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "off_lane_at_goal_rate")
+T95 = {1: 12.71, 2: 4.30, 3: 3.18, 4: 2.78, 5: 2.57, 6: 2.45, 7: 2.36, 8: 2.31, 9: 2.26}
+
+
+def read_runs(study: Path) -> dict[tuple[str, str, int], dict]:
+    """``runs.tsv`` rows by (label, env, seed): commit, budget, training seconds, policy frequency, command."""
+    runs = {}
+    path = study / "runs.tsv"
+    if not path.is_file():
+        return runs
+    for line in path.read_text().splitlines():
+        when, commit, label, env, seed, n, seconds, command = line.split("\t")
+        freq = re.search(r"policy_frequency=(\d+)", command)
+        runs[(label, env, int(seed))] = {
+            "when": when,
+            "commit": commit,
+            "n_timesteps": int(n),
+            "train_seconds": float(seconds),
+            "policy_frequency": int(freq.group(1)) if freq else 10,
+            "command": command,
+        }
+    return runs
+
+
+def load_cells(study: Path) -> dict[tuple[str, str], dict[int, dict]]:
+    """Evaluation JSONs by (label, env) and seed."""
+    cells: dict[tuple[str, str], dict[int, dict]] = defaultdict(dict)
+    for path in sorted(study.glob("*/*/seed*.json")):
+        seed = re.fullmatch(r"seed(\d+)\.json", path.name)
+        if seed:
+            cells[(path.parent.parent.name, path.parent.name)][int(seed.group(1))] = json.loads(path.read_text())
+    return cells
+
+
+def t_interval(values: list[float]) -> tuple[float, float]:
+    """95 % Student-t interval of the mean (nan for one value), clipped to [0, 1]."""
+    n = len(values)
+    if n < 2:
+        return math.nan, math.nan
+    mean, half = float(np.mean(values)), T95.get(n - 1, 1.96) * float(np.std(values, ddof=1)) / math.sqrt(n)
+    return max(0.0, mean - half), min(1.0, mean + half)
+
+
+def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict) -> list[dict]:
+    out = []
+    for (label, env), by_seed in sorted(cells.items()):
+        seeds = sorted(by_seed)
+        row: dict = {"label": label, "env": env, "seeds": len(seeds), "seed_list": seeds}
+        for key in (*RATES, "avg_reward_per_step"):
+            row[key] = float(np.mean([by_seed[s][key] for s in seeds]))
+        row["success_per_seed"] = [by_seed[s]["success_rate"] for s in seeds]
+        row["success_t95"] = t_interval(row["success_per_seed"])
+        row["episodes"] = by_seed[seeds[0]]["episodes"]
+        minutes = [runs[(label, env, s)]["train_seconds"] / 60 for s in seeds if (label, env, s) in runs]
+        row["train_minutes"] = float(np.mean(minutes)) if minutes else math.nan
+        budgets = {runs[(label, env, s)]["n_timesteps"] for s in seeds if (label, env, s) in runs}
+        row["n_timesteps"] = budgets.pop() if len(budgets) == 1 else None
+        freqs = {runs[(label, env, s)]["policy_frequency"] for s in seeds if (label, env, s) in runs}
+        row["policy_frequency"] = freqs.pop() if len(freqs) == 1 else None
+        out.append(row)
+    return out
+
+
+def pct(x: float) -> str:
+    return "-" if math.isnan(x) else f"{100 * x:.1f}"
+
+
+def markdown(table: list[dict]) -> str:
+    lines = [
+        "| label | scenario | Hz | steps | seeds | success % (mean [95 % t]) | per seed | collision % | off-road % "
+        "| time-out % | reward/step | train min |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in table:
+        lo, hi = r["success_t95"]
+        ci = "" if math.isnan(lo) else f" [{pct(lo)}, {pct(hi)}]"
+        lines.append(
+            f"| {r['label']} | {r['env']} | {r['policy_frequency'] or '?'} | {r['n_timesteps'] or '?'} | {r['seeds']} "
+            f"| {pct(r['success_rate'])}{ci} | {', '.join(pct(s) for s in r['success_per_seed'])} "
+            f"| {pct(r['collision_rate'])} | {pct(r['offroad_rate'])} | {pct(r['timeout_rate'])} "
+            f"| {r['avg_reward_per_step']:.3f} | {r['train_minutes']:.1f} |"
+        )
+    episodes = sorted({r["episodes"] for r in table})
+    lines.append("")
+    lines.append(f"Evaluation: {', '.join(map(str, episodes))} validation episodes per seed (seeds from 20000).")
+    return "\n".join(lines) + "\n"
+
+
+def csv_text(table: list[dict]) -> str:
+    buf = io.StringIO()
+    keys = ["label", "env", "policy_frequency", "n_timesteps", "seeds", *RATES, "avg_reward_per_step", "train_minutes"]
+    writer = csv.writer(buf)
+    writer.writerow([*keys, "success_per_seed"])
+    for r in table:
+        writer.writerow([r[k] for k in keys] + [" ".join(f"{s:.4f}" for s in r["success_per_seed"])])
+    return buf.getvalue()
+
+
+def export_curves(study: Path, logs: Path, runs: dict) -> int:
+    """Write ``seed<k>_curve.csv`` for every TensorBoard run under ``logs/<label>/tensorboard``."""
+    from sb3_irp.zoo.tblogs import find_run_dirs, identify, read_scalars, tag
+
+    written = 0
+    for label_dir in sorted(p for p in logs.iterdir() if p.is_dir()):
+        for run_dir in find_run_dirs([label_dir / "tensorboard"]):
+            meta = identify(run_dir)
+            env, seed = meta.get("env"), meta.get("seed")
+            if env is None or seed is None:
+                continue
+            freq = runs.get((label_dir.name, env, int(seed)), {}).get("policy_frequency", 10)
+            scalars = read_scalars(run_dir, [tag("rollout", m) for m in METRICS])
+            if tag("rollout", "success_rate") not in scalars:
+                continue
+            steps = scalars[tag("rollout", "success_rate")][0]
+            buf = io.StringIO()
+            writer = csv.writer(buf)
+            writer.writerow(["env_steps", "driving_hours", *METRICS])
+            columns = [np.interp(steps, *scalars[tag("rollout", m)]) for m in METRICS]
+            for i, step in enumerate(steps):
+                writer.writerow([int(step), f"{step / freq / 3600:.4f}", *(f"{c[i]:.4f}" for c in columns)])
+            out = study / label_dir.name / env / f"seed{int(seed)}_curve.csv"
+            write_text(out, buf.getvalue())
+            written += 1
+    return written
+
+
+def plot_curves(study: Path, path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
+    for f in sorted(study.glob("*/*/seed*_curve.csv")):
+        data = np.genfromtxt(f, delimiter=",", names=True)
+        if data.size > 1:
+            curves[(f.parent.parent.name, f.parent.name)].append((data["driving_hours"], data["success_rate"]))
+    if not curves:
+        return False
+    envs = sorted({env for _, env in curves})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        for (label, e), runs in sorted(curves.items()):
+            if e != env:
+                continue
+            end = min(h[-1] for h, _ in runs)
+            grid = np.linspace(0, end, 200)
+            ys = np.stack([np.interp(grid, h, y) for h, y in runs])
+            line = ax.plot(grid, ys.mean(0), label=f"{label} ({len(runs)} seeds)")[0]
+            ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+        ax.set_title(env)
+        ax.set_xlabel("driving hours (env steps / policy frequency)")
+        ax.set_ylabel("training success rate (last 100 episodes)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("study", type=Path)
+    parser.add_argument("--export-curves", type=Path, default=None, metavar="LOGS")
+    args = parser.parse_args(argv)
+    if not args.study.is_dir():
+        print(f"validation_table: no such folder: {args.study}", file=sys.stderr)
+        return 2
+    runs = read_runs(args.study)
+    if args.export_curves is not None:
+        if not args.export_curves.is_dir():
+            print(f"validation_table: no such log folder: {args.export_curves}", file=sys.stderr)
+            return 2
+        print(f"exported {export_curves(args.study, args.export_curves, runs)} curves")
+    table = rows(load_cells(args.study), runs)
+    if not table:
+        print(f"validation_table: no seed<k>.json under {args.study}/<label>/<env>/", file=sys.stderr)
+        return 2
+    write_text(args.study / "table.md", markdown(table))
+    write_text(args.study / "table.csv", csv_text(table))
+    drew = plot_curves(args.study, args.study / "curves.png")
+    print(markdown(table))
+    print(f"wrote {args.study / 'table.md'}, table.csv" + (", curves.png" if drew else " (no curves)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""scripts/validation_table.py on synthetic study folders: means over seeds, t intervals, curves."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_script():
+    spec = importlib.util.spec_from_file_location("validation_table", ROOT / "scripts" / "validation_table.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def write_cell(study: Path, label: str, env: str, seed: int, success: float, seconds: float, freq: int) -> None:
+    out = study / label / env
+    out.mkdir(parents=True, exist_ok=True)
+    rates = dict(success_rate=success, collision_rate=1 - success, offroad_rate=0.0, timeout_rate=0.0)
+    (out / f"seed{seed}.json").write_text(
+        json.dumps({**rates, "off_lane_at_goal_rate": 0.0, "avg_reward_per_step": success / 2, "episodes": 30})
+    )
+    cmd = f"python -m sb3_irp.train --algo rp --env {env} --env-kwargs config:dict(policy_frequency={freq})"
+    with (study / "runs.tsv").open("a") as f:
+        f.write(f"2026-01-01T00:00:00Z\tabc1234\t{label}\t{env}\t{seed}\t30000\t{seconds}\t{cmd}\n")
+    steps = np.arange(0, 3001, 1000)
+    curve = "env_steps,driving_hours,avg_reward_per_step,collision_rate,success_rate\n" + "".join(
+        f"{s},{s / freq / 3600:.4f},0.1,0.5,{success * s / 3000:.4f}\n" for s in steps
+    )
+    (out / f"seed{seed}_curve.csv").write_text(curve)
+
+
+def test_means_intervals_and_outputs(tmp_path):
+    vt = load_script()
+    study = tmp_path / "study"
+    for seed, success in zip((100, 101, 102), (0.5, 0.7, 0.9), strict=True):
+        write_cell(study, "rp5", "irp-obstacles-v0", seed, success, 600.0, 5)
+    write_cell(study, "rp10", "irp-obstacles-v0", 100, 0.2, 1200.0, 10)
+    assert vt.main([str(study)]) == 0
+    table = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study))}
+    r5 = table["rp5"]
+    assert r5["seeds"] == 3 and r5["success_rate"] == pytest.approx(0.7)
+    assert r5["policy_frequency"] == 5 and r5["n_timesteps"] == 30000 and r5["train_minutes"] == pytest.approx(10.0)
+    half = 4.303 * 0.2 / math.sqrt(3)  # t(0.975, 2) * sample std / sqrt(n)
+    assert r5["success_t95"] == pytest.approx((0.7 - half, min(1.0, 0.7 + half)), abs=1e-3)
+    assert all(math.isnan(x) for x in table["rp10"]["success_t95"])  # one seed: no interval
+    md = (study / "table.md").read_text()
+    assert "| rp5 | irp-obstacles-v0 | 5 | 30000 | 3 | 70.0 [" in md and "50.0, 70.0, 90.0" in md
+    assert (study / "curves.png").stat().st_size > 0
+    assert (study / "table.csv").read_text().splitlines()[0].startswith("label,env,policy_frequency")
+
+
+def test_missing_folder_is_a_one_line_error(tmp_path, capsys):
+    vt = load_script()
+    assert vt.main([str(tmp_path / "nope")]) == 2
+    assert "no such folder" in capsys.readouterr().err
