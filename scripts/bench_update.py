@@ -4,8 +4,6 @@
     python scripts/bench_update.py --net-arch 256 256 --steps 100 --rounds 5
     python scripts/bench_update.py --profile             # where the time of one IRP target goes
     python scripts/bench_update.py --replan 5            # also irp/irp_up re-planning every 5 steps
-    python scripts/bench_update.py --row-major           # also irp/irp_up with row-major world arrays
-    python scripts/bench_update.py --one-step-graphs     # also irp/irp_up with one re-planning step per graph call
 
 The buffer holds random but plausible worlds (``sb3_irp.irp.fake.random_worlds``, K=5, H=30): the
 cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
@@ -27,7 +25,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_irp import IRP
 from sb3_irp.irp.fake import FakeWorldEnv, random_worlds
 from sb3_irp.irp.irp import world_features
-from sb3_irp.world import _xp
 from sb3_irp.world.layout import WorldSpec
 
 
@@ -55,15 +52,9 @@ def build(args):
     for c in args.replan or []:
         variants[f"irp_c{c}"] = ("irp", False)
         variants[f"irp_up_c{c}"] = ("irp", True)
-    if args.row_major:
-        variants["irp_rm"] = ("irp", False)
-        variants["irp_up_rm"] = ("irp", True)
-    if args.one_step_graphs:
-        variants["irp_1g"] = ("irp", False)
-        variants["irp_up_1g"] = ("irp", True)
     models = {}
     for name, cfg in variants.items():
-        extra = name.endswith(("_bf16", "_rm", "_1g")) or "_c" in name
+        extra = name.endswith("_bf16") or "_c" in name
         if args.only and name not in args.only and name != "ddpg" and not extra:
             continue
         up = bool(cfg and cfg[1])
@@ -90,24 +81,17 @@ def build(args):
                 replan_period=int(name.split("_c")[1]) * spec.dt if "_c" in name else None,
                 **kwargs,
             )
-        if name.endswith("_1g"):
-            model.target_builder.steps_per_graph = 1
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
         model.set_logger(configure(None, []))
         models[name] = model
     return models
 
 
-def time_train(model, steps: int, batch: int, row_major: bool = False) -> float:
-    """ms per gradient step; ``row_major``: the world arrays in the old row-major layout (read when the
-    targets are traced, i.e. at a model's first update)."""
-    _xp.FIELDS_OUTERMOST = not row_major
-    try:
-        t0 = time.perf_counter()
-        model.train(gradient_steps=steps, batch_size=batch)
-        return (time.perf_counter() - t0) / steps * 1e3
-    finally:
-        _xp.FIELDS_OUTERMOST = True
+def time_train(model, steps: int, batch: int) -> float:
+    """ms per gradient step."""
+    t0 = time.perf_counter()
+    model.train(gradient_steps=steps, batch_size=batch)
+    return (time.perf_counter() - t0) / steps * 1e3
 
 
 def profile(model, batch: int, reps: int = 20) -> None:
@@ -116,7 +100,7 @@ def profile(model, batch: int, reps: int = 20) -> None:
     builder = model.target_builder
     samples = model.replay_buffer.sample(batch)
     totals: dict[str, float] = {}
-    pieces = dict(builder._compiled)
+    pieces = {name: getattr(builder, name) for name in builder.PIECES}
 
     def wrap(name, fn):
         def timed(*a):
@@ -127,7 +111,8 @@ def profile(model, batch: int, reps: int = 20) -> None:
 
         return timed
 
-    builder._compiled = {name: wrap(name, fn) for name, fn in pieces.items()}
+    for name, fn in pieces.items():
+        setattr(builder, name, wrap(name, fn))
     try:
         with th.no_grad():
             builder(samples, model.actor_target, model.critic_target)  # warm-up
@@ -144,11 +129,12 @@ def profile(model, batch: int, reps: int = 20) -> None:
                     model.actor_target(obs)
             actor_only = (time.perf_counter() - t0) / reps * 1e3
     finally:
-        builder._compiled = pieces
+        for name, fn in pieces.items():
+            setattr(builder, name, fn)
     print(f"  target computation: {total:.2f} ms per batch")
     for k, v in totals.items():
-        print(f"    {k:10s} {v / reps * 1e3:7.2f} ms")
-    print(f"    {'(glue)':10s} {total - sum(totals.values()) / reps * 1e3:7.2f} ms")
+        print(f"    {k:16s} {v / reps * 1e3:7.2f} ms")
+    print(f"    {'(glue)':16s} {total - sum(totals.values()) / reps * 1e3:7.2f} ms")
     print(f"  for reference, {n_fwd} bare actor forwards: {actor_only:.2f} ms")
 
 
@@ -167,16 +153,6 @@ def main() -> None:
     parser.add_argument("--eager", action="store_true", help="do not torch.compile the world-model parts of the targets")
     parser.add_argument("--bf16", action="store_true", help="also time irp_up with rollout_dtype='bfloat16'")
     parser.add_argument(
-        "--one-step-graphs",
-        action="store_true",
-        help="also time irp/irp_up with one re-planning step per compiled call (irp_1g, irp_up_1g; the default is two)",
-    )
-    parser.add_argument(
-        "--row-major",
-        action="store_true",
-        help="also time irp/irp_up with row-major world arrays (the layout before stack_fields; irp_rm, irp_up_rm)",
-    )
-    parser.add_argument(
         "--replan", type=int, nargs="*", default=None, help="also time irp/irp_up with these re-planning periods (steps)"
     )
     args = parser.parse_args()
@@ -189,12 +165,12 @@ def main() -> None:
         f"{args.n_critics} critic(s), batch {args.batch}, horizon {args.horizon} steps"
     )
     print(f"bytes per transition (per env): {bpt}")
-    for name, model in models.items():  # warm-up
-        time_train(model, 3, args.batch, name.endswith("_rm"))
+    for model in models.values():  # warm-up
+        time_train(model, 3, args.batch)
     results = {name: [] for name in models}
     for _ in range(args.rounds):
         for name, model in models.items():
-            results[name].append(time_train(model, args.steps, args.batch, name.endswith("_rm")))
+            results[name].append(time_train(model, args.steps, args.batch))
     base = statistics.median(results["ddpg"])
     print(f"{'algorithm':10s} {'ms/step':>9s} {'x DDPG':>8s}   (rounds: ms/step)")
     for name, times in results.items():

@@ -256,7 +256,8 @@ def test_learn_with_compiled_targets():
     model = small_model(venv(spec_small(True), max_steps=20), uncertainty=True, compile_targets=True, learning_starts=20)
     model.learn(40)
     assert model._n_updates == 20
-    assert not any(getattr(f, "failed", False) for f in model._target_builder._compiled.values())
+    builder = model.target_builder
+    assert not any(getattr(builder, name).failed for name in builder.PIECES)
 
 
 def test_critic_error_logged_at_dump():

@@ -297,18 +297,6 @@ def test_min_over_several_critics():
     np.testing.assert_allclose(both.target.numpy(), expected.numpy(), rtol=1e-12)
 
 
-def test_functional_compute_targets_equals_builder():
-    from sb3_irp.irp.targets import compute_targets
-
-    spec = WorldSpec()
-    actor, critic = make_nets(spec)
-    samples = make_samples(spec, 16, seed=3, dtype=th.float32)
-    with th.no_grad():
-        a = compute_targets(samples, actor, critic, spec, GAMMA, "rp", False, 10)
-        b = TargetBuilder(spec, GAMMA, "rp", False, 10)(samples, actor, critic)
-    assert th.equal(a.target, b.target)
-
-
 # ---------------------------------------------------------------------------------------- UP
 def test_covariances_equal_filterpy_predict():
     spec = WorldSpec()
@@ -407,7 +395,7 @@ def test_compiled_targets_equal_eager(prediction, rollout_dtype):
         with th.no_grad():
             outs.append(builder(samples, actor, critic))
             if compile_:
-                assert not any(getattr(f, "failed", False) for f in builder._compiled.values()), "compile fell back"
+                assert not any(getattr(builder, name).failed for name in builder.PIECES), "compile fell back"
     if rollout_dtype == "bfloat16":  # compiled and eager bf16 matmuls round differently
         assert float((outs[0].target - outs[1].target).abs().median()) < 0.05
         return
@@ -416,21 +404,26 @@ def test_compiled_targets_equal_eager(prediction, rollout_dtype):
         _check_guard_skipping(builder, spec, actor, critic)
 
 
-def test_two_steps_per_graph_equal_one():
-    """IRP's loop runs pairs of re-planning steps per (compiled) call, the odd one alone: the same targets
-    as one step per call, for an odd and an even number of steps."""
+def test_two_steps_per_call_equal_two_single_steps():
+    """IRP's loop runs pairs of re-planning steps per (compiled) call, the odd one alone: a pair gives what
+    two single steps give (the whole rollout is checked against the reference above, h = 30: 14 pairs and
+    one single step)."""
     spec = WorldSpec(inflate_observation=True)
-    actor, critic = make_nets(spec, double=True, scale=0.2)
+    actor, _ = make_nets(spec, double=True, scale=0.2)
     samples = make_samples(spec, 16, seed=11)
-    for h in (6, 7):
-        outs = []
-        for per_graph in (1, 2):
-            builder = TargetBuilder(spec, GAMMA, "irp", True, h, dtype=th.float64)
-            builder.steps_per_graph = per_graph
-            with th.no_grad():
-                outs.append(builder(samples, actor, critic))
-        for a, b in zip(*outs, strict=True):
-            assert th.equal(a, b)
+    builder = TargetBuilder(spec, GAMMA, "irp", True, 6, dtype=th.float64)
+    with th.no_grad():
+        others, others_in, mask, road, _, ego, _, _, obs = builder.prologue(
+            samples.ego, samples.actions, samples.others, samples.mask, samples.road
+        )
+        covs = builder._ego_cov_steps
+        pair = builder.replan_two_steps(actor, ego, obs, others_in[:, 2], others_in[:, 3], mask, road, covs[2], covs[3])
+        _, ego_a, seen_a, obs_a = builder.replan_step(actor, ego, obs, others_in[:, 2], mask, road, covs[2])
+        p, ego_b, seen_b, obs_b = builder.replan_step(actor, ego_a, obs_a, others_in[:, 3], mask, road, covs[3])
+    assert th.equal(pair[0].lon, p.lon) and th.equal(pair[0].lat, p.lat) and th.equal(pair[0].T, p.T)
+    for a, b in zip(pair[1:], (ego_b, seen_a, seen_b, obs_b), strict=True):
+        assert th.equal(a, b)
+    assert not th.equal(seen_a, seen_b)
 
 
 def _assert_outputs_close(a_out, b_out) -> None:
@@ -451,15 +444,12 @@ def _check_guard_skipping(builder, spec, actor, critic) -> None:
             _assert_outputs_close(eager(samples, actor, critic), builder(samples, actor, critic))
             for p in actor.parameters():  # in-place, like polyak_update
                 p.mul_(0.9)
-        assert len(builder._warm) == 2  # one signature per batch size: the later calls skipped the guards
+        assert len(builder._guards.seen) == 2  # one signature per batch size: the later calls skipped the guards
         other_actor, other_critic = copy.deepcopy(actor), copy.deepcopy(critic)  # other objects: full guards
         for p in other_actor.parameters():
             p.mul_(0.9)
         _assert_outputs_close(eager(samples, other_actor, other_critic), builder(samples, other_actor, other_critic))
-        assert len(builder._warm) == 1 and builder._warm_nets[0] is other_actor
-        _assert_outputs_close(eager(samples, actor, critic), builder(samples, actor, critic))
-        builder.skip_guards = False
-        samples = make_samples(spec, 64, seed=10, dtype=th.float32)
+        assert len(builder._guards.seen) == 1 and builder._guards.nets[0] is other_actor
         _assert_outputs_close(eager(samples, actor, critic), builder(samples, actor, critic))
 
 
@@ -484,12 +474,12 @@ def test_bf16_rollouts_close_to_float32():
 
 def test_compile_falls_back_to_plain_inductor_then_eager():
     """A failing compile with COMPILE_OPTIONS retries without them; a failing plain compile runs eagerly."""
-    from sb3_irp.irp.targets import COMPILE_OPTIONS, _CompiledOrEager
+    from sb3_irp.irp.compiled import COMPILE_OPTIONS, CompiledOrEager
 
     def boom(*args):
         raise RuntimeError("backend failure")
 
-    piece = _CompiledOrEager("double", lambda x: x * 2)
+    piece = CompiledOrEager("double", lambda x: x * 2)
     assert piece.options == COMPILE_OPTIONS and piece.options  # the options are used first
     piece.compiled = boom
     x = th.arange(4.0)

@@ -418,39 +418,41 @@ def test_inflation_equals_ellipse_support():
         assert width == pytest.approx(2.0 + 2 * np.max(n @ ellipse), rel=1e-6)
 
 
-def test_torch_world_arrays_keep_fields_contiguous_with_the_values_of_a_plain_stack(monkeypatch):
+def test_torch_world_arrays_keep_fields_contiguous_with_the_values_of_a_plain_stack():
     """``stack_fields`` changes only the memory layout of torch results: the world functions give the
-    same values as with row-major stacks (to 1e-12 in float64: torch's vectorised and scalar ``atan2``,
-    ``sin`` ... differ in the last bit), and each field of their torch outputs is one contiguous block
-    (what lets a compiled re-planning step vectorise over the batch)."""
+    values of the numpy path (plain row-major stacks; to 1e-12 in float64: torch's vectorised and
+    numpy's ``atan2``, ``sin`` ... differ in the last bit), and each field of their torch outputs is one
+    contiguous block (what lets a compiled re-planning step vectorise over the batch)."""
     from sb3_irp.irp.fake import random_worlds
-    from sb3_irp.world import _xp, inflate_ego
+    from sb3_irp.world import inflate_ego
 
     rng = np.random.default_rng(3)
     w = random_worlds(64, SPEC, rng)
-    ego = torch.as_tensor(w["ego"], dtype=torch.float64)
-    others = torch.as_tensor(w["others"][:, :, 1], dtype=torch.float64)
-    mask, road = (torch.as_tensor(w[k], dtype=torch.float64) for k in ("mask", "road"))
-    action = torch.as_tensor(rng.uniform(-1, 1, (64, 4)))
-    cov = torch.as_tensor(SPEC.covariances()[0][3][:2, :2])
+    action = rng.uniform(-1, 1, (64, 4))
+    cov = SPEC.covariances()[0][3][:2, :2]
+    arrays = {
+        "ego": w["ego"].astype(np.float64),
+        "others": w["others"][:, :, 1].astype(np.float64),
+        "mask": w["mask"].astype(np.float64),
+        "road": w["road"].astype(np.float64),
+        "action": action,
+        "cov": cov,
+        "tau": np.float64(0.3),
+    }
 
-    def pipeline():
-        p = plan(ego, goal_from_action(action, ego, road, SPEC))
-        ego1 = advance(ego, p, torch.tensor(0.3, dtype=torch.float64))
-        seen = inflate_ego(ego1, cov, 2.0)
-        return {"lon": p.lon, "ego1": ego1, "seen": seen, "obs": features(seen, others, mask, road, SPEC)}
+    def pipeline(x):
+        ego, road = x["ego"], x["road"]
+        p = plan(ego, goal_from_action(x["action"], ego, road, SPEC))
+        ego1 = advance(ego, p, x["tau"])
+        seen = inflate_ego(ego1, x["cov"], 2.0)
+        return {"lon": p.lon, "ego1": ego1, "seen": seen, "obs": features(seen, x["others"], x["mask"], road, SPEC)}
 
-    fields_outermost = pipeline()
-    monkeypatch.setattr(_xp, "FIELDS_OUTERMOST", False)
-    row_major = pipeline()
+    fields_outermost = pipeline({k: torch.as_tensor(v) for k, v in arrays.items()})
+    row_major = pipeline(arrays)
     for name, x in fields_outermost.items():
-        torch.testing.assert_close(x, row_major[name], rtol=1e-12, atol=1e-12, msg=name)
-        assert row_major[name].is_contiguous() and not x.is_contiguous(), name
+        np.testing.assert_allclose(x.numpy(), row_major[name], rtol=1e-12, atol=1e-12, err_msg=name)
+        assert row_major[name].flags.c_contiguous and not x.is_contiguous(), name
         assert all(x[..., i].is_contiguous() for i in range(x.shape[-1])), name
-    # the numpy path (the env's batch of one) agrees with the torch one
-    seen0 = fields_outermost["seen"][0].numpy()
-    obs_np = features(seen0, others[0].numpy(), mask[0].numpy(), road[0].numpy(), SPEC)
-    np.testing.assert_allclose(obs_np, fields_outermost["obs"][0].numpy(), rtol=1e-12, atol=1e-12)
 
 
 def test_goal_range_is_the_drivable_width():

@@ -2,6 +2,6 @@
 
 from sb3_irp.irp.buffer import WorldReplayBuffer, WorldReplayBufferSamples
 from sb3_irp.irp.irp import IRP
-from sb3_irp.irp.targets import TargetBuilder, TargetOutput, compute_targets
+from sb3_irp.irp.targets import TargetBuilder, TargetOutput
 
-__all__ = ["IRP", "TargetBuilder", "TargetOutput", "WorldReplayBuffer", "WorldReplayBufferSamples", "compute_targets"]
+__all__ = ["IRP", "TargetBuilder", "TargetOutput", "WorldReplayBuffer", "WorldReplayBufferSamples"]

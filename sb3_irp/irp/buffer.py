@@ -16,7 +16,7 @@ loaded for prediction (``IRP.load(path)``) never allocates its buffer.
 from __future__ import annotations
 
 import warnings
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -54,12 +54,14 @@ class WorldReplayBuffer(ReplayBuffer):
     :param world_slots: ``N``, the participant slots of a world (``WorldSpec.world_slots``); inferred from
         the first world added when ``None``
     :param prediction_steps: ``H`` (the others array holds ``H+1`` steps); inferred when ``None``
-    :param world_dtype: dtype of the stored world arrays (float32 like the env's ``info["world"]``)
     :param max_others: former name of ``world_slots`` (models saved before the rename pass it)
 
     ``optimize_memory_usage=True`` is not supported (the world of ``s_{t+1}`` is not needed, and
     SB3's memory-optimised layout cannot be combined with timeout handling anyway).
     """
+
+    #: dtype of the stored world arrays (float32 like the env's ``info["world"]``)
+    world_dtype: ClassVar[np.dtype] = np.dtype(np.float32)
 
     def __init__(
         self,
@@ -72,7 +74,6 @@ class WorldReplayBuffer(ReplayBuffer):
         handle_timeout_termination: bool = True,
         world_slots: int | None = None,
         prediction_steps: int | None = None,
-        world_dtype: Any = np.float32,
         max_others: int | None = None,
     ):
         if optimize_memory_usage:
@@ -98,7 +99,6 @@ class WorldReplayBuffer(ReplayBuffer):
             raise ValueError(f"world_slots={world_slots} and its former name max_others={max_others} disagree")
         self.world_slots = world_slots if world_slots is not None else max_others
         self.prediction_steps = prediction_steps
-        self.world_dtype = np.dtype(world_dtype)
         self._base_allocated = False
         self._world_allocated = False
         #: world of ``s_t`` (dict of ``[n_envs, ...]`` arrays) consumed by the next :meth:`add`

@@ -46,25 +46,18 @@ networks see observations in their own dtype (float32 in training).
 
 from __future__ import annotations
 
-import warnings
 from typing import NamedTuple
 
 import numpy as np
 import torch as th
 
-from sb3_irp.world import _xp, advance, goal_from_action, inflate_ego, inflate_others, observe, plan, reward
-from sb3_irp.world.layout import (
-    WorldSpec,
-)
+from sb3_irp.irp.compiled import CompiledOrEager, SeenSignatures
+from sb3_irp.world import advance, goal_from_action, inflate_ego, inflate_others, observe, plan, reward
+from sb3_irp.world.layout import WorldSpec
 from sb3_irp.world.planner import Plan
 
 PREDICTIONS = ("rp", "irp")
 ROLLOUT_DTYPES = ("float32", "bfloat16")
-#: inductor options of the compiled pieces. ``cpp_wrapper``: the host code that allocates buffers and calls
-#: the kernels is C++ instead of Python. A re-planning step is one fused kernel plus the actor's three
-#: GEMMs, but its Python wrapper made ~70 ``reinterpret_tensor`` views per call; in C++ an ``irp_up``
-#: update took 40.6 ms instead of 42.3 (DDPG 13.1 ms, idle CPU, ``docs/algorithm.md``).
-COMPILE_OPTIONS: dict = {"cpp_wrapper": True}
 
 
 def batch_innermost(x: th.Tensor) -> th.Tensor:
@@ -74,7 +67,7 @@ def batch_innermost(x: th.Tensor) -> th.Tensor:
     the prologue, so that the step reads every field with unit stride (see
     :func:`sb3_irp.world._xp.stack_fields`, which gives the step's own outputs the same layout).
     """
-    if x.dim() < 2 or not _xp.FIELDS_OUTERMOST:
+    if x.dim() < 2:
         return x
     return x.movedim(0, -1).contiguous().movedim(-1, 0)
 
@@ -117,42 +110,6 @@ def horizon_steps_from_seconds(horizon: float, spec: WorldSpec) -> int:
     return steps
 
 
-class _CompiledOrEager:
-    """``torch.compile(fn)`` with :data:`COMPILE_OPTIONS`; if compiling fails, once more without the
-    options, then ``fn`` itself (each fallback once, with a warning)."""
-
-    def __init__(self, name: str, fn):
-        self.name, self.fn = name, fn
-        self.options = dict(COMPILE_OPTIONS) or None
-        self.compiled = th.compile(fn, dynamic=False, options=self.options)
-        self.failed = False
-        self.traced = False
-
-    def __call__(self, *args):
-        if not self.failed:
-            try:
-                if not self.traced:
-                    with warnings.catch_warnings():
-                        # array_api_compat's namespace lookup is lru_cached; dynamo traces through it (harmless)
-                        warnings.filterwarnings("ignore", message=".*functools.lru_cache.*")
-                        out = self.compiled(*args)
-                    self.traced = True
-                    return out
-                return self.compiled(*args)
-            except Exception as e:  # noqa: BLE001 - any backend failure: plain inductor, then eager
-                if self.options is not None and not self.traced:
-                    warnings.warn(
-                        f"torch.compile of the IRP target {self.name!r} with {self.options} failed, compiling without: {e}",
-                        stacklevel=2,
-                    )
-                    self.options = None
-                    self.compiled = th.compile(self.fn, dynamic=False)
-                    return self(*args)
-                self.failed = True
-                warnings.warn(f"torch.compile of the IRP target {self.name!r} failed, running eagerly: {e}", stacklevel=2)
-        return self.fn(*args)
-
-
 class TargetBuilder:
     """Computes :class:`TargetOutput` for a batch; holds the per-step constants (covariances, gammas).
 
@@ -162,10 +119,8 @@ class TargetBuilder:
     :param uncertainty: inflate boxes with the propagated covariances (requires inflated observations)
     :param horizon_steps: ``H'`` (``1 <= H' <= spec.prediction_steps``)
     :param dtype: dtype of the world arithmetic
-    :param compile: ``torch.compile`` the three pieces (prologue; one re-planning step, actor forward
-        included; epilogue with the bootstrap value): each fuses ~100-300 small tensor ops into a few
-        C++ loops around the networks' matmuls. Falls back to eager, with a warning, if compilation
-        fails (e.g. no C++ compiler).
+    :param compile: ``torch.compile`` the :attr:`PIECES` (:mod:`sb3_irp.irp.compiled`). Falls back to eager,
+        with a warning, if compilation fails (e.g. no C++ compiler).
     :param rollout_dtype: ``"float32"`` (exact) or ``"bfloat16"``: the target actor's forwards inside
         the IRP re-planning loop run under bf16 autocast (~3x faster matmuls on CPUs with AMX/AVX512-BF16;
         actions differ by ~1e-2). The bootstrap ``Q'(o_H', pi'(o_H'))`` and RP stay float32.
@@ -176,6 +131,12 @@ class TargetBuilder:
     :param value_min: lower clip of the bootstrap value (``None``: no clip); :func:`sb3_irp.irp.irp.min_return`
         gives the reward's bound (finite with a ``penalty_floor``)
     """
+
+    #: the methods compiled when ``compile=True``: each fuses ~100-300 small tensor ops into a few C++
+    #: loops around the networks' matmuls. The paper's IRP (re-planning every step) runs its steps two per
+    #: call (``replan_two_steps``; the remainder of an odd count alone): each call of a compiled graph costs
+    #: ~30-65 us of dynamo / AOT entry on a CPU (``docs/algorithm.md``, "Cost of an update").
+    PIECES = ("prologue", "replan_step", "replan_two_steps", "follow_plan", "epilogue")
 
     def __init__(
         self,
@@ -235,26 +196,11 @@ class TargetBuilder:
         self.rollout_dtype = rollout_dtype
         # offsets (k + 1 - j) dt along the plan made at step j, as 0-d tensors (no recompilation per value)
         self._taus = [th.tensor((i + 1) * spec.dt, dtype=dtype, device=self.device) for i in range(self.replan_steps)]
-        self._eager = {
-            "prologue": self._prologue,
-            "step": self._irp_step,
-            "step2": self._irp_step2,
-            "hold": self._hold_world,
-            "epilogue": self._epilogue,
-        }
-        self._compiled = dict(self._eager)
-        #: re-planning steps per call of a compiled graph when ``pi'`` re-plans every step (1 or 2). Each call
-        #: of a compiled graph costs ~30-65 us of dynamo / AOT entry on this CPU; two steps per graph halve
-        #: the calls (the remainder of an odd count runs one step) for one more graph to compile
-        #: (``docs/algorithm.md``, "Cost of an update")
-        self.steps_per_graph = 2
-        #: skip dynamo's guard evaluation on calls whose signature was seen before (see ``__call__``)
-        self.skip_guards = True
-        self._warm: set[tuple] = set()
-        #: the networks the warm signatures were seen with; held, so that no other object can take their place
-        self._warm_nets: tuple | None = None
-        if self.compile:
-            self._compiled = {name: _CompiledOrEager(name, fn) for name, fn in self._eager.items()}
+        #: repeated compiled calls skip dynamo's guards (:class:`~sb3_irp.irp.compiled.SeenSignatures`)
+        self._guards = SeenSignatures()
+        if self.compile:  # each piece becomes its compiled version; the calls in _targets stay the same
+            for name in self.PIECES:
+                setattr(self, name, CompiledOrEager(name, getattr(self, name)))
 
     # ------------------------------------------------------------------ pieces
     def _inflate_ego(self, ego: th.Tensor, cov: th.Tensor) -> th.Tensor:
@@ -271,7 +217,7 @@ class TargetBuilder:
         return q.min(dim=1).values
 
     # ------------------------------------------------------------------ pure tensor pieces (compiled)
-    def _prologue(self, ego0, action0, others, mask, road):
+    def prologue(self, ego0, action0, others, mask, road):
         """Others along the horizon (inflated under UP) and the first predicted ego state(s).
 
         RP: all seen egos ``[B, H'+1, 9]`` and the bootstrap observation. IRP: ``ego_1``, its seen
@@ -296,35 +242,39 @@ class TargetBuilder:
         bi = batch_innermost
         return others, bi(others), bi(mask), bi(road), plan0, ego1, seen0, seen1, obs1
 
-    def _irp_step(self, actor, ego, obs, others_next, mask, road, cov_next):
+    def replan_step(self, actor, ego, obs, others_next, mask, road, cov_next):
         """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: the new plan, ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
+        return self._replan(actor, ego, obs, others_next, mask, road, cov_next)
+
+    def replan_two_steps(self, actor, ego, obs, others_a, others_b, mask, road, cov_a, cov_b):
+        """Two consecutive re-planning steps (``k`` and ``k + 1``) in one graph: the plan made at ``k + 1``,
+        ``ego_{k+2}``, the seen versions of ``ego_{k+1}`` and ``ego_{k+2}``, and ``o_{k+2}``."""
+        _, ego_a, seen_a, obs_a = self._replan(actor, ego, obs, others_a, mask, road, cov_a)
+        p, ego_b, seen_b, obs_b = self._replan(actor, ego_a, obs_a, others_b, mask, road, cov_b)
+        return p, ego_b, seen_a, seen_b, obs_b
+
+    def follow_plan(self, ego_j, p, tau, others_next, mask, road, cov_next):
+        """Follow plan ``p`` made at ``ego_j`` for ``tau`` seconds: ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
+        return self._follow(ego_j, p, tau, others_next, mask, road, cov_next)
+
+    def _replan(self, actor, ego, obs, others_next, mask, road, cov_next):
+        """The body of :meth:`replan_step` (pieces call bodies, not pieces: one graph each)."""
         obs = obs.to(next(actor.parameters()).dtype)
         if self.rollout_dtype == "bfloat16":
             with th.autocast(device_type=obs.device.type, dtype=th.bfloat16):
                 action = actor(obs)
         else:
             action = actor(obs)
-        return self._irp_world(ego, action.to(ego.dtype), others_next, mask, road, cov_next)
+        p = plan(ego, goal_from_action(action.to(ego.dtype), ego, road, self.spec))
+        return (p, *self._follow(ego, p, self._taus[0], others_next, mask, road, cov_next))
 
-    def _irp_step2(self, actor, ego, obs, others_a, others_b, mask, road, cov_a, cov_b):
-        """Two consecutive re-planning steps (``k`` and ``k + 1``) in one graph: the plan made at ``k + 1``,
-        ``ego_{k+2}``, the seen versions of ``ego_{k+1}`` and ``ego_{k+2}``, and ``o_{k+2}``."""
-        _, ego_a, seen_a, obs_a = self._irp_step(actor, ego, obs, others_a, mask, road, cov_a)
-        p, ego_b, seen_b, obs_b = self._irp_step(actor, ego_a, obs_a, others_b, mask, road, cov_b)
-        return p, ego_b, seen_a, seen_b, obs_b
-
-    def _irp_world(self, ego, action, others_next, mask, road, cov_next):
-        """The world-model part of a re-planning step (goal, plan, advance, inflate, ``f``)."""
-        p = plan(ego, goal_from_action(action, ego, road, self.spec))
-        return (p, *self._hold_world(ego, p, self._taus[0], others_next, mask, road, cov_next))
-
-    def _hold_world(self, ego_j, p, tau, others_next, mask, road, cov_next):
-        """Follow plan ``p`` made at ``ego_j`` for ``tau`` seconds: ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
+    def _follow(self, ego_j, p, tau, others_next, mask, road, cov_next):
+        """The body of :meth:`follow_plan`."""
         ego_next = advance(ego_j, p, tau)
         seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
         return ego_next, seen, observe(seen, others_next, mask, road, self.spec)
 
-    def _epilogue(self, actor, critic, obs_h, egos, others, mask, road, r0, done):
+    def epilogue(self, actor, critic, obs_h, egos, others, mask, road, r0, done):
         """Bootstrap value, predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, terminals."""
         h = self.horizon_steps
         net_dtype = next(actor.parameters()).dtype
@@ -371,20 +321,10 @@ class TargetBuilder:
 
     # ------------------------------------------------------------------ main
     def __call__(self, samples, actor_target, critic_target) -> TargetOutput:
-        """The targets of a batch. Compiled, the ~31 calls of compiled graphs per batch each evaluate
-        dynamo's guards (~3 ms per batch, ~7% of an ``irp_up`` update on this CPU), although after the first
-        call with a given batch shape, dtype and networks the same graphs always apply. Such repeated
-        calls therefore run under ``torch.compiler.set_stance(skip_guard_eval_unsafe=True)``; any new
-        signature (another batch size, grad mode, autocast) runs with full guards first, and other network
-        objects forget every signature (they are compared by identity, and the last pair is held).
-        """
-        if not self.compile or not self.skip_guards:
+        """The targets of a batch; compiled, a batch of a signature seen before skips dynamo's guards."""
+        if not self.compile:
             return self._targets(samples, actor_target, critic_target)
-        nets = (actor_target, critic_target)
-        if self._warm_nets is None or any(a is not b for a, b in zip(nets, self._warm_nets, strict=True)):
-            self._warm.clear()
-            self._warm_nets = nets
-        key = (
+        signature = (
             tuple(samples.ego.shape),
             tuple(samples.others.shape),
             samples.ego.dtype,
@@ -393,12 +333,34 @@ class TargetBuilder:
             th.is_grad_enabled(),
             th.is_autocast_enabled(samples.ego.device.type),
         )
-        if key in self._warm:  # a piece that fell back to eager is unaffected by the stance
-            with th.compiler.set_stance(skip_guard_eval_unsafe=True):
-                return self._targets(samples, actor_target, critic_target)
-        out = self._targets(samples, actor_target, critic_target)
-        self._warm.add(key)
-        return out
+        return self._guards(
+            (actor_target, critic_target), signature, lambda: self._targets(samples, actor_target, critic_target)
+        )
+
+    def _irp_rollout(self, actor, ego0, others, mask, road, p, ego, seen0, seen, obs):
+        """IRP's steps ``k = 1 .. H'-1`` after the prologue (``others``, ``mask``, ``road`` batch-innermost;
+        ``p`` the plan of ``a_t``, ``ego`` = ``ego_1``, ``obs`` = ``o_1``): the seen egos ``[B, H'+1, 9]``
+        and ``o_{H'}``."""
+        h, c = self.horizon_steps, self.replan_steps
+        covs = self._ego_cov_steps
+        seen_list = [seen0, seen]
+        ego_j = ego0  # the plan in force, p, was made at ego_j (step j)
+        first = 1  # the first step the loop below takes (the pairs before it run two per call)
+        while c == 1 and first + 1 < h:  # the paper's IRP: two steps per call
+            k = first
+            p, ego, seen_a, seen, obs = self.replan_two_steps(
+                actor, ego, obs, others[:, k + 1], others[:, k + 2], mask, road, covs[k + 1], covs[k + 2]
+            )
+            seen_list += [seen_a, seen]
+            first += 2
+        for k in range(first, h):
+            if k % c == 0:  # re-plan with pi'(o_k)
+                ego_j = ego
+                p, ego, seen, obs = self.replan_step(actor, ego, obs, others[:, k + 1], mask, road, covs[k + 1])
+            else:  # keep following the plan made at step j = c * (k // c)
+                ego, seen, obs = self.follow_plan(ego_j, p, self._taus[k % c], others[:, k + 1], mask, road, covs[k + 1])
+            seen_list.append(seen)
+        return th.stack(seen_list, dim=1), obs
 
     def _targets(self, samples, actor_target, critic_target) -> TargetOutput:
         h, dtype = self.horizon_steps, self.dtype
@@ -408,34 +370,14 @@ class TargetBuilder:
         ego0, action0, others, mask, road = (
             x.to(dtype) for x in (samples.ego, samples.actions, samples.others, samples.mask, samples.road)
         )
-        fn = self._compiled
         if self.prediction == "rp":
-            others, egos, obs_h = fn["prologue"](ego0, action0, others, mask, road)
+            others, egos, obs_h = self.prologue(ego0, action0, others, mask, road)
         else:
-            others, others_in, mask_in, road_in, p, ego, seen0, seen, obs = fn["prologue"](ego0, action0, others, mask, road)
-            seen_list = [seen0, seen]
-            c, ego_j = self.replan_steps, ego0  # the plan in force, p, was made at ego_j (step j)
-            first = 1  # the first step k the loop below takes (the pairs before it run two per call)
-            while self.steps_per_graph == 2 and c == 1 and first + 1 < h:  # the paper's IRP: pairs of steps
-                k = first
-                covs = self._ego_cov_steps[k + 1], self._ego_cov_steps[k + 2]
-                others_ab = others_in[:, k + 1], others_in[:, k + 2]
-                p, ego, seen_a, seen, obs = fn["step2"](actor_target, ego, obs, *others_ab, mask_in, road_in, *covs)
-                seen_list += [seen_a, seen]
-                first += 2
-            for k in range(first, h):
-                cov = self._ego_cov_steps[k + 1]
-                if k % c == 0:  # re-plan with pi'(o_k)
-                    p, ego_next, seen, obs = fn["step"](actor_target, ego, obs, others_in[:, k + 1], mask_in, road_in, cov)
-                    ego_j = ego
-                else:  # keep following the plan made at step j = c * (k // c)
-                    ego_next, seen, obs = fn["hold"](ego_j, p, self._taus[k % c], others_in[:, k + 1], mask_in, road_in, cov)
-                ego = ego_next
-                seen_list.append(seen)
-            egos, obs_h = th.stack(seen_list, dim=1), obs  # [B, H'+1, 9]
+            others, *first = self.prologue(ego0, action0, others, mask, road)
+            egos, obs_h = self._irp_rollout(actor_target, ego0, *first)
         r0 = samples.rewards[:, 0].to(dtype)
         done = samples.dones[:, 0] > 0.5
-        target, predicted, bootstrap, ended_collision, ended_offroad, valid, clipped = fn["epilogue"](
+        target, predicted, bootstrap, ended_collision, ended_offroad, valid, clipped = self.epilogue(
             actor_target, critic_target, obs_h, egos, others, mask, road, r0, done
         )
         return TargetOutput(
@@ -449,29 +391,3 @@ class TargetBuilder:
             ego_h=egos[:, -1],
             clipped=clipped,
         )
-
-
-def compute_targets(
-    samples,
-    actor_target,
-    critic_target,
-    spec: WorldSpec,
-    gamma: float,
-    prediction: str = "irp",
-    uncertainty: bool = False,
-    horizon_steps: int | None = None,
-    dtype: th.dtype = th.float32,
-    value_max: float | None = None,
-) -> TargetOutput:
-    """Functional form of :class:`TargetBuilder` (eager; builds the constants on every call)."""
-    builder = TargetBuilder(
-        spec,
-        gamma,
-        prediction,
-        uncertainty,
-        spec.prediction_steps if horizon_steps is None else horizon_steps,
-        device=samples.ego.device,
-        dtype=dtype,
-        value_max=value_max,
-    )
-    return builder(samples, actor_target, critic_target)

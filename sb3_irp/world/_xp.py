@@ -23,10 +23,6 @@ def namespace(*arrays: Array):
     return array_namespace(*arrays)
 
 
-#: torch arrays built by :func:`stack_fields` keep each field contiguous (see there); False: row-major
-FIELDS_OUTERMOST = True
-
-
 def stack_fields(arrays: list[Array], xp=None) -> Array:
     """``xp.stack(broadcast(arrays), axis=-1)``: the fields of a world array, last axis.
 
@@ -41,7 +37,7 @@ def stack_fields(arrays: list[Array], xp=None) -> Array:
     xp = xp or namespace(*arrays)
     if len({getattr(a, "shape", None) for a in arrays}) > 1:
         arrays = xp.broadcast_arrays(*arrays)
-    if FIELDS_OUTERMOST and hasattr(arrays[0], "movedim"):
+    if hasattr(arrays[0], "movedim"):
         return xp.stack(arrays, axis=0).movedim(0, -1)
     return xp.stack(arrays, axis=-1)
 
