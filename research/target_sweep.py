@@ -42,6 +42,7 @@ import torch as th
 
 import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
+from sb3_irp.irp.targets import min_q
 from sb3_irp.world import advance, goal_from_action, plan, reward
 
 DIMS = ("T", "d", "s", "v")
@@ -115,7 +116,7 @@ def target_sweep(model, obs: np.ndarray, world: dict, grid: int, rollout_model=N
         )
         t = model.critic_targets(samples, nets.actor_target, nets.critic_target)
         y = t.target.reshape(n, grid)
-        q = th.cat(model.critic(rep(o), a), dim=1).min(dim=1).values.reshape(n, grid)
+        q = min_q(model.critic, rep(o), a).reshape(n, grid)
         ends = (t.ended_collision | t.ended_offroad).reshape(n, grid)
         out[name] = line_stats(y, q, ends, values, a_pi[:, j])
     return out

@@ -5,7 +5,7 @@
     python scripts/bench_update.py --profile             # where the time of one IRP target goes
     python scripts/bench_update.py --replan 5            # also irp/irp_up re-planning every 5 steps
 
-The buffer holds random but plausible worlds (``sb3_irp.irp.fake.random_worlds``, K=5, H=30): the
+The buffer holds random but plausible worlds (``sb3_irp.common.envs.random_worlds``, K=5, H=30): the
 cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
 the median per algorithm is reported. torch runs on one thread (on 2 cores the default is 2-8x slower).
 """
@@ -23,7 +23,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_irp import IRP
-from sb3_irp.irp.fake import FakeWorldEnv, random_worlds
+from sb3_irp.common.envs import FakeWorldEnv, random_worlds
 from sb3_irp.irp.irp import world_features
 from sb3_irp.world.layout import WorldSpec
 

@@ -21,28 +21,24 @@ import json
 import sys
 import time
 
-import numpy as np
+import gymnasium as gym
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.utils import update_learning_rate
 
-import envs  # registers the gymnasium ids
+import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp import IRP
+from sb3_irp.evaluate import RATES, run_episode, summarize
 from sb3_irp.noise import exploration_noise
 
 
 def evaluate(model: IRP, env_id: str, config: dict, episodes: int, seed: int) -> dict[str, float]:
-    """Outcome rates (:data:`envs.OUTCOMES`) and mean return of ``episodes`` deterministic episodes."""
-    import gymnasium as gym
-
-    from sb3_irp.evaluate import run_episode
-
+    """Outcome rates and mean return of ``episodes`` deterministic episodes (seeds ``seed, seed + 1, ...``),
+    counted by :func:`sb3_irp.evaluate.summarize` (the rates of ``python -m sb3_irp.evaluate``)."""
     env = gym.make(env_id, config=config)
-    runs = [run_episode(model, env, seed + i) for i in range(episodes)]
+    summary = summarize([run_episode(model, env, seed + i) for i in range(episodes)])
     env.close()
-    out = {k: sum(r["outcome"] == k for r in runs) / episodes for k in envs.OUTCOMES}
-    out["return"] = float(np.mean([r["return"] for r in runs]))
-    return out
+    return {key: summary[key] for key in (*RATES, "mean_return")}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -151,7 +147,7 @@ def main() -> int:
         model.save(args.save)
     after = evaluate(model, args.env, config, args.episodes, eval_seed)
     print(f"trained:   {after}")
-    ok = after["is_success"] >= before["is_success"] + args.margin
+    ok = after["success_rate"] >= before["success_rate"] + args.margin
     print("OK" if ok else "FAILED: success rate did not improve enough")
     return 0 if ok else 1
 

@@ -9,8 +9,8 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_irp import IRP, WorldReplayBuffer
+from sb3_irp.common.envs import FakeWorldEnv, random_worlds
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
-from sb3_irp.irp.fake import FakeWorldEnv, random_worlds
 from sb3_irp.irp.irp import world_features
 from sb3_irp.world.layout import WorldSpec
 

@@ -15,7 +15,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_irp import IRP, WorldReplayBuffer
-from sb3_irp.irp.fake import FakeWorldEnv
+from sb3_irp.common.envs import FakeWorldEnv
 from sb3_irp.irp.irp import max_return, min_return
 from sb3_irp.world.layout import RewardWeights, WorldSpec
 
@@ -284,7 +284,7 @@ def test_critic_error_estimator_by_hand():
     buf = model.replay_buffer
     rng = np.random.default_rng(0)
     spec = model.world_spec
-    from sb3_irp.irp.fake import random_worlds
+    from sb3_irp.common.envs import random_worlds
 
     # env 0: episode A (3 steps, terminated), episode B (2 steps, truncated), then 2 steps of an open episode
     dones = [0, 0, 1, 0, 1, 0, 0]

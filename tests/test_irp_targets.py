@@ -10,8 +10,8 @@ import torch as th
 from filterpy.kalman import KalmanFilter
 from world_reference import reference_observation
 
+from sb3_irp.common.envs import random_worlds
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
-from sb3_irp.irp.fake import random_worlds
 from sb3_irp.irp.targets import TargetBuilder
 from sb3_irp.world import advance, goal_from_action, inflate_size, inflate_world, plan, reward
 from sb3_irp.world.layout import WorldSpec, process_noise, transition_matrix

@@ -26,8 +26,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_irp import IRP, WorldReplayBuffer
 from sb3_irp.common import InputError, atomic_write
+from sb3_irp.common.envs import FakeWorldEnv
 from sb3_irp.common.saving import read_replay_buffer, save_replay_buffer
-from sb3_irp.irp.fake import FakeWorldEnv
 from sb3_irp.world.layout import WorldSpec
 
 th.set_num_threads(1)

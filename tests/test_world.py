@@ -423,7 +423,7 @@ def test_torch_world_arrays_keep_fields_contiguous_with_the_values_of_a_plain_st
     values of the numpy path (plain row-major stacks; to 1e-12 in float64: torch's vectorised and
     numpy's ``atan2``, ``sin`` ... differ in the last bit), and each field of their torch outputs is one
     contiguous block (what lets a compiled re-planning step vectorise over the batch)."""
-    from sb3_irp.irp.fake import random_worlds
+    from sb3_irp.common.envs import random_worlds
     from sb3_irp.world import inflate_ego
 
     rng = np.random.default_rng(3)

@@ -1,4 +1,5 @@
-"""Small shared pieces: crash-safe file writes and the error type of bad user input."""
+"""Small shared pieces: crash-safe file writes, the error type of bad user input, and (in
+:mod:`sb3_irp.common.envs`, not imported here) the test envs."""
 
 from sb3_irp.common.errors import InputError, PolicyDivergedError
 from sb3_irp.common.io import atomic_write, load_pickle, save_pickle

@@ -26,7 +26,14 @@ from sb3_irp.common import saving
 from sb3_irp.common.errors import InputError
 from sb3_irp.common.validation import check_batch_fits, check_off_policy_args, check_seconds
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
-from sb3_irp.irp.targets import PREDICTIONS, TargetBuilder, TargetOutput, horizon_steps_from_seconds, seconds_to_steps
+from sb3_irp.irp.targets import (
+    PREDICTIONS,
+    TargetBuilder,
+    TargetOutput,
+    horizon_steps_from_seconds,
+    min_q,
+    seconds_to_steps,
+)
 from sb3_irp.world import observe
 from sb3_irp.world.layout import WorldSpec
 
@@ -610,7 +617,7 @@ class IRP(DDPG):
                 tail = 0.0
                 if buf.timeouts[last, e] > 0.5:
                     next_obs = th.as_tensor(buf.next_observations[last, e][None], device=self.device)
-                    tail = float(th.cat(self.critic(next_obs, self.actor(next_obs)), dim=1).min().item())
+                    tail = float(min_q(self.critic, next_obs, self.actor(next_obs))[0])
                 g = np.empty_like(r)
                 acc = tail
                 for j in range(len(r) - 1, -1, -1):

@@ -60,6 +60,12 @@ PREDICTIONS = ("rp", "irp")
 ROLLOUT_DTYPES = ("float32", "bfloat16")
 
 
+def min_q(critic, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """``min_i Q_i(o, a)`` ``[B]`` over SB3's critics ``critic(obs, actions) -> ([B, 1], ...)``: TD3's
+    clipped double Q with several critics, the critic's value with one."""
+    return th.cat(critic(obs, actions), dim=1).min(dim=1).values
+
+
 def batch_innermost(x: th.Tensor) -> th.Tensor:
     """``x`` with the same shape and values, laid out with dim 0 (the batch) innermost: stride 1.
 
@@ -210,12 +216,6 @@ class TargetBuilder:
     def _inflate_others(self, others: th.Tensor, cov: th.Tensor) -> th.Tensor:
         return inflate_others(others, cov, self.k_sigma)
 
-    @staticmethod
-    def _q(actor, critic, obs: th.Tensor) -> th.Tensor:
-        """``min_i Q'_i(o, pi'(o))`` ``[B]`` (TD3-style min when there are several critics)."""
-        q = th.cat(critic(obs, actor(obs)), dim=1)
-        return q.min(dim=1).values
-
     # ------------------------------------------------------------------ pure tensor pieces (compiled)
     def prologue(self, ego0, action0, others, mask, road):
         """Others along the horizon (inflated under UP) and the first predicted ego state(s).
@@ -278,7 +278,8 @@ class TargetBuilder:
         """Bootstrap value, predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, terminals."""
         h = self.horizon_steps
         net_dtype = next(actor.parameters()).dtype
-        q_h = self._q(actor, critic, obs_h.to(net_dtype)).to(r0.dtype)
+        obs_h = obs_h.to(net_dtype)
+        q_h = min_q(critic, obs_h, actor(obs_h)).to(r0.dtype)
         clipped = th.zeros_like(done)
         if self.value_max is not None:
             clipped = clipped | (q_h > self.value_max)

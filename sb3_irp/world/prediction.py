@@ -1,6 +1,6 @@
 """Constant-velocity prediction of the other participants (``others [N, H+1, 7]``, layout order).
 
-The env's default predictor (``envs/predictors.py``) and the test worlds of :mod:`sb3_irp.irp.fake` use
+The env's default predictor (``envs/predictors.py``) and the test worlds of :mod:`sb3_irp.common.envs` use
 this one function.
 """
 

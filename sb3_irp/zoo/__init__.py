@@ -82,8 +82,8 @@ def register(require_envs: bool = False) -> None:
     # rl_zoo3's ExperimentManager builds its --eval-freq callback by this module-level name: swapping it adds
     # eval/collision_rate, eval/avg_reward_per_step and eval/offroad_rate while keeping rl_zoo3's flags.
     rl_zoo3.exp_manager.EvalCallback = MetricsEvalCallback
-    # noise_tau: Ornstein-Uhlenbeck exploration with a correlation time in seconds (sb3_irp.zoo.noise)
-    from sb3_irp.zoo.noise import patch_action_noise
+    # noise_tau: Ornstein-Uhlenbeck exploration with a correlation time in seconds (sb3_irp.noise)
+    from sb3_irp.noise import patch_action_noise
 
     patch_action_noise()
     # one-line set-up errors without an empty run folder; a resume counts its restored buffer (sb3_irp.zoo.experiment)

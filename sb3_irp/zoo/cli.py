@@ -33,7 +33,7 @@ ZOO_KEYS = frozenset(
         "monitor_kwargs",
         "noise_type",
         "noise_std",
-        "noise_tau",  # ours: sb3_irp.zoo.noise
+        "noise_tau",  # ours: sb3_irp.noise
     }
 )
 

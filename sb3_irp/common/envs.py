@@ -1,4 +1,5 @@
-"""A tiny world-model environment and random worlds, for tests and benchmarks of the algorithm.
+"""Test envs (as SB3 keeps its own in ``stable_baselines3.common.envs``): a tiny world-model environment
+and random worlds, for tests and benchmarks of the algorithm.
 
 :class:`FakeWorldEnv` speaks the protocol of the real envs (``envs/``): it exposes ``world_spec``,
 emits ``obs = f(world)`` (inflated iff ``world_spec.inflate_observation``) and puts
