@@ -1,7 +1,10 @@
 """The IRP environment: a straight 3-lane road in highway-env, Frenet world state, trajectory-goal actions.
 
 One class, :class:`IRPEnv`, implements all four scenarios of the paper (``envs/scenarios.py`` only
-changes counts and the target lane). The data layout is fixed by ``docs/architecture.md``.
+changes counts and the target lane). The data layout is fixed by ``docs/architecture.md``. Its parts:
+the config (``envs/config.py``), the road and vehicles (``envs/vehicles.py``), spawning
+(``envs/spawning.py``), the plan tracker (``envs/tracking.py``), perception (``envs/perception.py``)
+and the predictors (``envs/predictors.py``).
 
 Per policy step (``dt = 1 / policy_frequency``, default 0.1 s):
 
@@ -55,7 +58,6 @@ oracle predictor replay the traffic's random decisions exactly on a copy of the 
 
 from __future__ import annotations
 
-import copy
 import math
 from typing import Any
 
@@ -64,7 +66,7 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
-from envs import predictors, spawning
+from envs import perception, predictors, spawning
 from envs.config import _err, irp_default_config, validate_config
 from envs.rendering import IRPViewer
 from envs.vehicles import LANE_WIDTH, EgoVehicle, RandomLaneChangeVehicle, StraightRoad
@@ -76,7 +78,6 @@ from sb3_irp.world.layout import (
     EGO_D_DDOT,
     EGO_D_DOT,
     EGO_DIM,
-    EGO_HEADING,
     EGO_S,
     EGO_S_DDOT,
     EGO_S_DOT,
@@ -228,11 +229,8 @@ class IRPEnv(AbstractEnv):
         self._ego_cov, self._others_cov = spec.covariances()
         self._traffic_rng = np.random.default_rng(int(rng.integers(2**63)))
         self._noise_rng = np.random.default_rng(int(rng.integers(2**63)))
-        loc, det = c["localization_noise"], c["detection_noise"]
-        self._ego_noise_std = np.array([loc["position"], loc["position"], loc["heading"], loc["velocity"], loc["velocity"]])
-        self._others_noise_std = np.array(
-            [det["position"], det["position"], det["heading"], 0.0, 0.0, det["velocity"], det["velocity"]]
-        )
+        self._ego_noise_std = perception.ego_noise_std(c["localization_noise"])
+        self._others_noise_std = perception.others_noise_std(c["detection_noise"])
         self._act_noise_std = (c["actuation_noise"]["acceleration"], c["actuation_noise"]["steering"])
 
         self.road = road = StraightRoad(
@@ -285,58 +283,13 @@ class IRPEnv(AbstractEnv):
     # ------------------------------------------------------------------ step
     def step(self, action):
         a = self._check_action(action)
-        c = self.config
-        ego: EgoVehicle = self.vehicle
-        road = self.road
-        goal_mode = c["action"] == "goal"
-        perfect = goal_mode and c["perfect_tracking"]
-        y_ref = self._y_ref
-        noise = self._noise_rng
-        sa, sd = self._act_noise_std
-        states = None
-        if goal_mode:
-            # tracked mode: the start ``_perceive`` put into the world (the same inputs, computed once)
-            start = self._start if self._start is not None else self._planning_start()
-            goal = goal_from_action(a, start, self._road_vec, self.world_spec)
-            p = plan(start, goal)
-            self._plan, self._goal = p, goal
-            if perfect:
-                states = advance(start, p, self._sub_taus)  # [n_sub, 9]
-            else:
-                self._plan_next = np.asarray(evaluate(p, self._dt), dtype=np.float64)
-        else:
-            rng_c = c["control_ranges"]
-            acc_cmd, steer_cmd = float(a[0]) * rng_c["acceleration"], float(a[1]) * rng_c["steering"]
-
-        for i in range(self._n_sub):
-            if perfect:
-                st = states[i]
-                ego.set_next_state(
-                    float(st[EGO_S]),
-                    float(st[EGO_D]) + y_ref,
-                    float(st[EGO_HEADING]),
-                    math.hypot(st[EGO_S_DOT], st[EGO_D_DOT]),
-                )
-            else:
-                if goal_mode:
-                    state = np.array([ego.position[0], ego.position[1], ego.heading, ego.speed])
-                    acc_cmd, steer_cmd = self._tracker.control(state, p, i * self._dt_sim, y_ref)
-                na, nd = noise.standard_normal(2)
-                ego.action["acceleration"] = acc_cmd + sa * na
-                ego.action["steering"] = steer_cmd + sd * nd
-            road.act()
-            road.step(self._dt_sim)
-            self.steps += 1
-            if i < self._n_sub - 1:
-                self._automatic_rendering()
-        self.enable_auto_render = False
-        self.time += self._dt
-
         prev_true = self._true_ego
-        if perfect:
-            self._true_ego = np.array(states[-1], dtype=np.float64)
+        if self.config["action"] == "control":
+            self._true_ego = self._drive_controls(a)
+        elif self.config["perfect_tracking"]:
+            self._true_ego = self._drive_on_plan(a)
         else:
-            self._true_ego = ego.frenet(y_ref, np.empty(EGO_DIM))
+            self._true_ego = self._drive_tracking(a)
         true_others = self._true_others()
         r, collided, offroad = reward(
             prev_true.astype(np.float32),
@@ -348,10 +301,77 @@ class IRPEnv(AbstractEnv):
         )
         r, collided, offroad = float(r), bool(collided), bool(offroad)
         self._perceive(true_others)
+        terminated, truncated, info = self._episode_end(r, collided, offroad)
+        self._last_reward, self._last_outcome = r, info.get("outcome")  # the frame's status line only
+        if self.render_mode == "human":
+            self.render()
+        return self._obs, r, terminated, truncated, info
 
+    # ------------------------------------------------------------------ the three action modes
+    def _drive_on_plan(self, a: np.ndarray) -> np.ndarray:
+        """``action="goal"`` with ``perfect_tracking``: the ego is placed on the plan of ``a`` at every
+        substep; the true ego after the step is the plan's state at ``dt``."""
+        start, p = self._plan_action(a)
+        states = advance(start, p, self._sub_taus)  # [n_sub, 9]
+        self._simulate(lambda i: self.vehicle.place(states[i], self._y_ref))
+        return np.array(states[-1], dtype=np.float64)
+
+    def _drive_tracking(self, a: np.ndarray) -> np.ndarray:
+        """``action="goal"``: :class:`envs.tracking.PlanTracker` follows the plan of ``a`` with
+        ``(acceleration, steering)`` plus actuation noise at every substep."""
+        _, p = self._plan_action(a)
+        self._plan_next = np.asarray(evaluate(p, self._dt), dtype=np.float64)
+        ego, dt_sim, y_ref = self.vehicle, self._dt_sim, self._y_ref
+
+        def track(i: int) -> None:
+            state = np.array([ego.position[0], ego.position[1], ego.heading, ego.speed])
+            self._actuate(*self._tracker.control(state, p, i * dt_sim, y_ref))
+
+        self._simulate(track)
+        return self.vehicle.frenet(y_ref, np.empty(EGO_DIM))
+
+    def _drive_controls(self, a: np.ndarray) -> np.ndarray:
+        """``action="control"`` (baseline 1): ``a`` scaled by ``control_ranges``, plus actuation noise at
+        every substep, held for the policy step."""
+        ranges = self.config["control_ranges"]
+        acc, steer = float(a[0]) * ranges["acceleration"], float(a[1]) * ranges["steering"]
+        self._simulate(lambda i: self._actuate(acc, steer))
+        return self.vehicle.frenet(self._y_ref, np.empty(EGO_DIM))
+
+    def _plan_action(self, a: np.ndarray):
+        """The planning start state and the Werling plan of the goal action ``a`` (kept for the frames and
+        the oracle predictor)."""
+        # tracked mode: the start ``_perceive`` put into the world (the same inputs, computed once)
+        start = self._start if self._start is not None else self._planning_start()
+        goal = goal_from_action(a, start, self._road_vec, self.world_spec)
+        self._plan, self._goal = plan(start, goal), goal
+        return start, self._plan
+
+    def _actuate(self, acceleration: float, steering: float) -> None:
+        """The ego's input for the next substep: the command plus actuation noise."""
+        sa, sd = self._act_noise_std
+        na, nd = self._noise_rng.standard_normal(2)
+        self.vehicle.action["acceleration"] = acceleration + sa * na
+        self.vehicle.action["steering"] = steering + sd * nd
+
+    def _simulate(self, before_substep) -> None:
+        """One policy step of ``simulation_frequency / policy_frequency`` substeps of highway-env's
+        simulation; ``before_substep(i)`` sets the ego's input (or next state) of substep ``i``."""
+        for i in range(self._n_sub):
+            before_substep(i)
+            self.road.act()
+            self.road.step(self._dt_sim)
+            self.steps += 1
+            if i < self._n_sub - 1:
+                self._automatic_rendering()
+        self.enable_auto_render = False
+        self.time += self._dt
+
+    def _episode_end(self, r: float, collided: bool, offroad: bool) -> tuple[bool, bool, dict[str, Any]]:
+        """``terminated``, ``truncated`` and the step's ``info``, with the outcome flags at an episode's end."""
         terminated = collided or offroad
         reached = bool(self._true_ego[EGO_S] >= self._road_vec[4])
-        timeout = self.time >= c["duration"] - 1e-9
+        timeout = self.time >= self.config["duration"] - 1e-9
         truncated = (not terminated) and (reached or timeout)
         self._episode_return += r
         self._episode_steps += 1
@@ -368,10 +388,7 @@ class IRPEnv(AbstractEnv):
                 avg_reward_per_step=self._episode_return / self._episode_steps,
             )
             info["outcome"] = episode_outcome(info)
-        self._last_reward, self._last_outcome = r, info.get("outcome")  # the frame's status line only
-        if self.render_mode == "human":
-            self.render()
-        return self._obs, r, terminated, truncated, info
+        return terminated, truncated, info
 
     def _check_action(self, action) -> np.ndarray:
         a = np.asarray(action, dtype=np.float64)
@@ -414,25 +431,7 @@ class IRPEnv(AbstractEnv):
     # ------------------------------------------------------------------ world state
     def _true_others(self) -> np.ndarray:
         """``[N, 7]`` true states of all other participants (fixed order)."""
-        y_ref = self._y_ref
-        rows = []
-        for v in self._others:
-            beta = math.atan(0.5 * math.tan(float(v.action["steering"])))
-            psi = v.heading + beta
-            rows.append(
-                (
-                    v.position[0],
-                    v.position[1] - y_ref,
-                    v.heading,
-                    v.LENGTH,
-                    v.WIDTH,
-                    v.speed * math.cos(psi),
-                    v.speed * math.sin(psi),
-                )
-            )
-        if not rows:
-            return np.zeros((0, OTHER_DIM))
-        return np.array(rows, dtype=np.float64)
+        return perception.participant_states(self._others, self._y_ref)
 
     def _perceive(self, true_others: np.ndarray | None = None) -> None:
         """Noisy perception + prediction of the current true world -> ``self._world``, ``self._obs``."""
@@ -441,9 +440,7 @@ class IRPEnv(AbstractEnv):
         if true_others is None:
             true_others = self._true_others()
         noise = self._noise_rng
-        ego = self._true_ego.copy()
-        ego[[EGO_S, EGO_D, EGO_HEADING, EGO_S_DOT, EGO_D_DOT]] += noise.standard_normal(5) * self._ego_noise_std
-        self._perceived_ego = ego
+        ego = self._perceived_ego = perception.measure_ego(self._true_ego, self._ego_noise_std, noise)
         self._start = None
         if self._tracked_goal_mode:
             # the world's ego is the state the next plan starts from (perceived position, the plan's derivatives)
@@ -455,7 +452,7 @@ class IRPEnv(AbstractEnv):
         others = np.zeros((n_slots, h + 1, OTHER_DIM), dtype=np.float32)
         mask = np.zeros(n_slots, dtype=np.float32)
         if n:
-            error = noise.standard_normal((n, OTHER_DIM)) * self._others_noise_std
+            error = perception.measurement_error(n, self._others_noise_std, noise)
             perceived = true_others + error
             predictor = self.config["predictor"]
             if predictor == "constant_velocity":
@@ -474,46 +471,14 @@ class IRPEnv(AbstractEnv):
         )
 
     def _oracle_future(self) -> np.ndarray:
-        """``[N, H+1, 7]`` true future of the others, simulated on a deep copy of the road.
-
-        The copy carries the traffic generator's state, so random lane changes happen as they will in
-        the real simulation; the ego in the copy follows its current plan exactly (or, without a plan,
-        keeps its last control input). The prediction is therefore exact when the ego keeps to its
-        current plan (tested), and otherwise exact for every participant that does not react to the
-        ego. It sees the true future: use it for tests and upper bounds, not as a realistic predictor. Cost: ~2-3 ms per step
-        (H = 30 policy steps of the full simulation).
-        """
-        spec = self.world_spec
-        h, n_sub = spec.prediction_steps, self._n_sub
-        road = copy.deepcopy(self.road, memo={id(self.road.network): self.road.network})
-        ego_copy: EgoVehicle = road.vehicles[0]
-        others = road.vehicles[1:]
-        y_ref = self._y_ref
+        """``[N, H+1, 7]`` true future of the others (:func:`envs.predictors.oracle`): the ego on its current
+        plan, which started one policy step ago (this observation is at ``tau = dt``)."""
+        h, n_sub = self.world_spec.prediction_steps, self._n_sub
         states = None
         if self._plan is not None:
-            # the plan started one policy step ago (this observation is at tau = dt)
             taus = self._dt + self._dt_sim * np.arange(1, h * n_sub + 1)
             states = advance(self._true_ego, self._plan, taus)
-        out = np.empty((len(others), h + 1, OTHER_DIM))
-        saved, self._others = self._others, others
-        try:
-            out[:, 0] = self._true_others()
-            for k in range(h):
-                for i in range(n_sub):
-                    if states is not None:
-                        st = states[k * n_sub + i]
-                        ego_copy.set_next_state(
-                            float(st[EGO_S]),
-                            float(st[EGO_D]) + y_ref,
-                            float(st[EGO_HEADING]),
-                            math.hypot(st[EGO_S_DOT], st[EGO_D_DOT]),
-                        )
-                    road.act()
-                    road.step(self._dt_sim)
-                out[:, k + 1] = self._true_others()
-        finally:
-            self._others = saved
-        return out
+        return predictors.oracle(self.road, states, self._y_ref, h, n_sub, self._dt_sim)
 
     # ------------------------------------------------------------------ rendering
     def render(self):

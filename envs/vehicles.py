@@ -18,6 +18,8 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.graphics import VehicleGraphics
 from highway_env.vehicle.kinematics import Vehicle
 
+from sb3_irp.world.layout import EGO_D, EGO_D_DOT, EGO_HEADING, EGO_S, EGO_S_DOT
+
 LANE_WIDTH = StraightLane.DEFAULT_WIDTH  # 4 m
 
 
@@ -150,6 +152,16 @@ class EgoVehicle(_FastLaneMixin, Vehicle):
     def set_next_state(self, x: float, y: float, heading: float, speed: float) -> None:
         """Place the vehicle at this state on the next :meth:`step` (instead of integrating)."""
         self._next_state = (x, y, heading, speed)
+
+    def place(self, state: np.ndarray, y_ref: float) -> None:
+        """:meth:`set_next_state` from a Frenet ego state ``[9]`` (``d`` relative to ``y_ref``): position
+        ``(s, d + y_ref)``, its heading, speed ``hypot(s_dot, d_dot)``."""
+        self.set_next_state(
+            float(state[EGO_S]),
+            float(state[EGO_D]) + y_ref,
+            float(state[EGO_HEADING]),
+            math.hypot(state[EGO_S_DOT], state[EGO_D_DOT]),
+        )
 
     def step(self, dt: float) -> None:
         if self._next_state is not None:
