@@ -412,9 +412,23 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_ddpg_baseline_unchanged_on_same_env():
-    """The plain SB3 DDPG baseline runs on the same env (the comparison uses the library's algorithm)."""
+    """The baselines are SB3's own DDPG, untouched by this package: on the same env it keeps the library's
+    update (TD3's, with SB3's plain replay buffer), trains, and stores the env's feature observations."""
+    from stable_baselines3.td3.td3 import TD3
+
+    import sb3_irp.zoo
+
+    sb3_irp.zoo.register()  # everything this package patches or registers
+    assert DDPG.train is TD3.train and DDPG._store_transition is TD3._store_transition
     model = DDPG("MlpPolicy", venv(max_steps=20), learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16]))
+    before = [p.detach().clone() for p in model.critic.parameters()]
     model.learn(50)
+    assert type(model.replay_buffer) is ReplayBuffer and type(model) is DDPG
+    assert model._n_updates == 30  # one gradient step per env step after learning_starts
+    assert any(not th.equal(a, b) for a, b in zip(before, model.critic.parameters(), strict=True))
+    obs = model.replay_buffer.observations[:50, 0]
+    spec = model.get_env().get_attr("world_spec")[0]
+    assert obs.shape == (50, spec.obs_dim) and np.all(np.isfinite(obs)) and np.abs(obs).max() > 0
 
 
 @pytest.mark.parametrize("prediction", ["rp", "irp"])

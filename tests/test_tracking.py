@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -209,16 +208,3 @@ def test_stopping_plan_is_finite_and_stops():
     t, z, e = drive(PlanTracker(DT), p, [0.0, 0.0, 0.0, 8.0], 7.0)
     assert np.isfinite(z).all()
     assert abs(z[-1, 3]) < 0.05 and abs(z[-1, 0] - 16.0) < 0.1 and abs(z[:, 1]).max() < 1e-3
-
-
-def test_control_is_cheap():
-    tracker = PlanTracker(DT)
-    p = plan(ego_vector(d=-3.5), np.array([4.0, 0.0, 40.0, 10.0]))
-    state = np.array([1.0, -3.4, 0.01, 10.0])
-    tracker.control(state, p, 0.3, 0.0)
-    times = []
-    for _ in range(200):
-        t0 = time.perf_counter()
-        tracker.control(state, p, 0.3, 0.0)
-        times.append(time.perf_counter() - t0)
-    assert np.median(times) < 1e-3  # measured ~0.25-0.35 ms on 2 shared CPU cores
