@@ -15,7 +15,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_irp import IRP, WorldReplayBuffer
-from sb3_irp.irp.fake import FakeWorldEnv
+from sb3_irp.common.envs import FakeWorldEnv
 from sb3_irp.irp.irp import max_return, min_return
 from sb3_irp.world.layout import RewardWeights, WorldSpec
 
@@ -256,7 +256,8 @@ def test_learn_with_compiled_targets():
     model = small_model(venv(spec_small(True), max_steps=20), uncertainty=True, compile_targets=True, learning_starts=20)
     model.learn(40)
     assert model._n_updates == 20
-    assert not any(getattr(f, "failed", False) for f in model._target_builder._compiled.values())
+    builder = model.target_builder
+    assert not any(getattr(builder, name).failed for name in builder.PIECES)
 
 
 def test_critic_error_logged_at_dump():
@@ -283,7 +284,7 @@ def test_critic_error_estimator_by_hand():
     buf = model.replay_buffer
     rng = np.random.default_rng(0)
     spec = model.world_spec
-    from sb3_irp.irp.fake import random_worlds
+    from sb3_irp.common.envs import random_worlds
 
     # env 0: episode A (3 steps, terminated), episode B (2 steps, truncated), then 2 steps of an open episode
     dones = [0, 0, 1, 0, 1, 0, 0]
@@ -411,9 +412,23 @@ def test_save_load_round_trip(tmp_path):
 
 
 def test_ddpg_baseline_unchanged_on_same_env():
-    """The plain SB3 DDPG baseline runs on the same env (the comparison uses the library's algorithm)."""
+    """The baselines are SB3's own DDPG, untouched by this package: on the same env it keeps the library's
+    update (TD3's, with SB3's plain replay buffer), trains, and stores the env's feature observations."""
+    from stable_baselines3.td3.td3 import TD3
+
+    import sb3_irp.zoo
+
+    sb3_irp.zoo.register()  # everything this package patches or registers
+    assert DDPG.train is TD3.train and DDPG._store_transition is TD3._store_transition
     model = DDPG("MlpPolicy", venv(max_steps=20), learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16]))
+    before = [p.detach().clone() for p in model.critic.parameters()]
     model.learn(50)
+    assert type(model.replay_buffer) is ReplayBuffer and type(model) is DDPG
+    assert model._n_updates == 30  # one gradient step per env step after learning_starts
+    assert any(not th.equal(a, b) for a, b in zip(before, model.critic.parameters(), strict=True))
+    obs = model.replay_buffer.observations[:50, 0]
+    spec = model.get_env().get_attr("world_spec")[0]
+    assert obs.shape == (50, spec.obs_dim) and np.all(np.isfinite(obs)) and np.abs(obs).max() > 0
 
 
 @pytest.mark.parametrize("prediction", ["rp", "irp"])
