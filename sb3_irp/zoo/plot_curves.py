@@ -51,8 +51,9 @@ def ema(values: np.ndarray, weight: float) -> np.ndarray:
     return out
 
 
-def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 200):
-    """Grid, mean, std, min, max over seeds (NaN where no seed covers the step)."""
+def grid_stack(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 200) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(grid, stack)``: ``points`` steps spanning all curves and each curve linearly interpolated onto them,
+    ``stack[i, j]`` = curve ``i`` at ``grid[j]`` (NaN outside the steps curve ``i`` covers); None without points."""
     curves = [(s, v) for s, v in curves if s.size > 0]
     if not curves:
         return None
@@ -63,6 +64,15 @@ def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 200):
     for i, (s, v) in enumerate(curves):
         inside = (grid >= s[0]) & (grid <= s[-1])
         stack[i, inside] = np.interp(grid[inside], s, v)
+    return grid, stack
+
+
+def aggregate(curves: list[tuple[np.ndarray, np.ndarray]], points: int = 200):
+    """Grid, mean, std, min, max over seeds (NaN where no seed covers the step)."""
+    gs = grid_stack(curves, points)
+    if gs is None:
+        return None
+    grid, stack = gs
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
         return grid, np.nanmean(stack, 0), np.nanstd(stack, 0), np.nanmin(stack, 0), np.nanmax(stack, 0)

@@ -1,0 +1,354 @@
+#!/usr/bin/env python
+"""Table 1 and Figure 5 of a campaign from its cell files alone: ``OUT/table1.md``, ``OUT/fig5.png``, ``OUT/profile.png``.
+
+Reads ``OUT/cells/<method>/<env>/seed<k>.json`` (written by ``python -m sb3_irp.campaign run``) and, for the grid
+of a partial campaign, ``OUT/campaign.json``. Per scenario and method, over the training seeds of the final
+models' evaluations (success rate, collision rate, average reward per time step on the campaign's episodes):
+
+* the mean and the IQM (interquartile mean: the mean of the middle 50 % of the seeds, rliable's
+  ``aggregate_iqm``), each with a 95 % stratified bootstrap interval over seeds (rliable, percentile method;
+  one scenario is one stratum, so it is the percentile bootstrap of the seeds);
+* the paper's Table 1 beside them. The paper's numbers are the best scores *during training*; ours are the
+  final models on held-out episodes: the same metrics, not the same estimator;
+* missing cells marked (``n=done/expected``).
+
+For each neighbouring pair of the paper's order (Baseline 1 < Baseline 2 < RP < IRP < IRP+UP), the probability of
+improvement P(X > Y) (rliable: the Mann-Whitney statistic per scenario, averaged over the scenarios; ties count
+1/2; collision rate: lower is better) with its 95 % stratified bootstrap interval, on the seeds each method has
+in every scenario. ``fig5.png``: the three metrics (columns) of the training curves against env steps for each
+scenario (rows), mean over seeds with a 95 % bootstrap band of the mean (reference policies: their evaluation,
+dotted). ``profile.png``: rliable's performance profile of the success rate (fraction of runs, seeds x
+scenarios, above each threshold) with 95 % intervals.
+
+    python scripts/campaign_table.py results/campaign [--reps 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_irp.common.io import atomic_write, write_text
+from sb3_irp.zoo import ALGO_LABELS, SCENARIOS, ZOO_ALGOS
+from sb3_irp.zoo.paper import PAPER_ORDER, PAPER_TABLE_1
+from sb3_irp.zoo.tblogs import METRIC_LABELS, METRICS, ordered, scenario_label
+
+#: the table's metrics (evaluation keys), their column labels and whether higher is better
+TABLE_METRICS = (("success_rate", "success", True), ("collision_rate", "collision", False),
+                 ("avg_reward_per_step", "reward/step", True))  # fmt: skip
+#: index of each metric in PAPER_TABLE_1's tuples
+PAPER_INDEX = {"avg_reward_per_step": 0, "collision_rate": 1, "success_rate": 2}
+
+
+def _rliable():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from rliable import library as rly
+        from rliable import metrics
+
+    return rly, metrics
+
+
+# ------------------------------------------------------------------------------------------------ loading
+def load_cells(out: Path) -> tuple[list[dict[str, Any]], list[str]]:
+    """The parsed result files under ``out/cells`` and a note for each one that does not parse."""
+    results, notes = [], []
+    for path in sorted((out / "cells").glob("*/*/seed*.json")):
+        if path.name.endswith(".failed.json"):
+            continue
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            data["evaluation"]["success_rate"], data["cell"]["method"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            notes.append(f"{path}: not a cell result ({type(exc).__name__}), skipped")
+            continue
+        results.append(data)
+    return results, notes
+
+
+def expected_grid(out: Path, results: list[dict[str, Any]]) -> tuple[list[str], list[str], dict[tuple[str, str], int]]:
+    """Methods, scenarios and expected seeds per (method, env): from ``campaign.json``, else what the files show."""
+    info = None
+    if (out / "campaign.json").is_file():
+        try:
+            info = json.loads((out / "campaign.json").read_text(encoding="utf-8"))
+        except ValueError:
+            info = None
+    expected: dict[tuple[str, str], int] = {}
+    if info is not None:
+        methods, envs = list(info["methods"]), list(info["scenarios"])
+        for cell in info["cells"]:
+            expected[(cell["method"], cell["env"])] = expected.get((cell["method"], cell["env"]), 0) + 1
+    else:
+        methods = ordered({r["cell"]["method"] for r in results}, ZOO_ALGOS)
+        envs = ordered({r["cell"]["env"] for r in results}, SCENARIOS)
+    return methods, ordered(envs, SCENARIOS), expected
+
+
+def scores(results: list[dict[str, Any]], method: str, env: str, metric: str) -> dict[int, float]:
+    """``{seed: value}`` of one metric for one (method, scenario)."""
+    return {int(r["cell"].get("seed", 0)): float(r["evaluation"][metric]) for r in results
+            if r["cell"]["method"] == method and r["cell"]["env"] == env}  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------- statistics
+def interval(values: np.ndarray, func: str, reps: int, seed: int = 0) -> tuple[float, float, float] | None:
+    """``(estimate, low, high)`` of rliable's ``aggregate_<func>`` over ``values[seeds, tasks]`` with its 95 %
+    stratified bootstrap interval; the interval is NaN for one seed; None for none."""
+    if values.size == 0:
+        return None
+    rly, metrics = _rliable()
+    agg = {"mean": metrics.aggregate_mean, "iqm": metrics.aggregate_iqm}[func]
+    point = float(agg(values))
+    if values.shape[0] < 2:
+        return point, float("nan"), float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, ci = rly.get_interval_estimates({"m": values}, lambda x: np.array([agg(x)]), reps=reps,
+                                           random_state=np.random.RandomState(seed))  # fmt: skip
+    return point, float(ci["m"][0, 0]), float(ci["m"][1, 0])
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: int = 0) -> tuple[float, float, float]:
+    """P(X > Y) averaged over tasks (columns of ``x[runs_x, tasks]``, ``y[runs_y, tasks]``) with rliable's 95 %
+    stratified bootstrap interval (NaN interval with fewer than two runs on a side)."""
+    rly, metrics = _rliable()
+    point = float(metrics.probability_of_improvement(x, y))
+    if min(x.shape[0], y.shape[0]) < 2:
+        return point, float("nan"), float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, ci = rly.get_interval_estimates({"p": (x, y)}, metrics.probability_of_improvement, reps=reps,
+                                           random_state=np.random.RandomState(seed))  # fmt: skip
+    low, high = np.ravel(ci["p"])[:2]
+    return point, float(low), float(high)
+
+
+def complete_matrix(results: list[dict[str, Any]], method: str, envs: list[str], metric: str) -> np.ndarray:
+    """``[seeds, scenarios]`` of the seeds that ``method`` has in every scenario of ``envs`` (sorted by seed)."""
+    per_env = [scores(results, method, env, metric) for env in envs]
+    common = sorted(set.intersection(*(set(s) for s in per_env))) if per_env else []
+    return np.array([[s[seed] for s in per_env] for seed in common], dtype=np.float64).reshape(len(common), len(envs))
+
+
+# ------------------------------------------------------------------------------------------------- table
+def _fmt(metric: str, est: tuple[float, float, float] | None) -> str:
+    if est is None:
+        return "missing"
+    scale, digits = (100.0, 1) if metric != "avg_reward_per_step" else (1.0, 4)
+    point, low, high = (v * scale for v in est)
+    text = f"{point:.{digits}f}"
+    return text if np.isnan(low) else f"{text} [{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def paper_value(method: str, env: str, metric: str) -> float | None:
+    """The paper's number for ``method`` (a zoo algorithm name, or ``<algo>_paper``), None for other rows."""
+    row = PAPER_TABLE_1.get(env, {}).get(method) or PAPER_TABLE_1.get(env, {}).get(method.removesuffix("_paper"))
+    return None if row is None else row[PAPER_INDEX[metric]]
+
+
+def method_label(method: str) -> str:
+    return f"{ALGO_LABELS[method]} (`{method}`)" if method in ALGO_LABELS else f"`{method}`"
+
+
+def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
+    results, notes = load_cells(out)
+    methods, envs, expected = expected_grid(out, results)
+    lines = [
+        "# Table 1: final models on the campaign's evaluation episodes",
+        "",
+        "Generated by `python scripts/campaign_table.py` from the cell files alone. Per scenario and method: mean and "
+        "IQM over training seeds, each with a 95 % stratified bootstrap interval (rliable, "
+        f"{reps} reps; none for one seed); success and collision in %. `paper`: the paper's Table 1 (its best scores "
+        "during training, not final-model evaluations). `n`: cells done / expected.",
+        "",
+    ]
+    summary: dict[str, Any] = {"cells": len(results), "rows": []}
+    for env in envs:
+        lines += [f"## {scenario_label(env)}", ""]
+        head = ["method", "n"] + [f"{label} {kind}" for _, label, _ in TABLE_METRICS for kind in ("mean", "IQM")]
+        head += [f"paper {label}" for _, label, _ in TABLE_METRICS]
+        lines += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+        for method in methods:
+            n_expected = expected.get((method, env))
+            if n_expected is None and not scores(results, method, env, "success_rate"):
+                continue
+            row = [method_label(method)]
+            seeds = scores(results, method, env, "success_rate")
+            n_text = f"{len(seeds)}/{n_expected}" if n_expected else str(len(seeds))
+            row.append(n_text + (" (missing)" if n_expected and len(seeds) < n_expected else ""))
+            entry: dict[str, Any] = {"env": env, "method": method, "n": len(seeds), "expected": n_expected}
+            for metric, _, _ in TABLE_METRICS:
+                values = np.array(list(scores(results, method, env, metric).values()), dtype=np.float64).reshape(-1, 1)
+                for kind in ("mean", "iqm"):
+                    est = interval(values, kind, reps)
+                    entry[f"{metric}_{kind}"] = est
+                    row.append(_fmt(metric, est))
+            for metric, _, _ in TABLE_METRICS:
+                value = paper_value(method, env, metric)
+                row.append("" if value is None else _fmt(metric, (value, float("nan"), float("nan"))))
+            summary["rows"].append(entry)
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+
+    lines += ["## Probability of improvement, neighbouring pairs of the paper's order", "",
+              "P(X > Y) averaged over the scenarios (collision: lower is better), 95 % stratified bootstrap interval, "
+              "on the seeds each method has in every scenario listed.", "",
+              "| X vs Y | scenarios | seeds X / Y | success | collision | reward/step |",
+              "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
+    summary["poi"] = []
+    present = [m for m in PAPER_ORDER if m in methods]
+    for lower, higher in zip(present, present[1:]):
+        row = [f"{ALGO_LABELS[higher]} vs {ALGO_LABELS[lower]}"]
+        shared = [e for e in envs if scores(results, higher, e, "success_rate") and scores(results, lower, e, "success_rate")]
+        if not shared:
+            lines.append("| " + " | ".join(row + ["missing", "", "", "", ""]) + " |")
+            continue
+        cells = []
+        n_x = n_y = 0
+        for metric, _, higher_is_better in TABLE_METRICS:
+            x, y = complete_matrix(results, higher, shared, metric), complete_matrix(results, lower, shared, metric)
+            n_x, n_y = x.shape[0], y.shape[0]
+            if not (n_x and n_y):
+                cells.append("missing")
+                continue
+            sign = 1.0 if higher_is_better else -1.0
+            p = probability_of_improvement(sign * x, sign * y, reps)
+            summary["poi"].append({"x": higher, "y": lower, "metric": metric, "estimate": p, "scenarios": shared})
+            cells.append(f"{p[0]:.2f}" + ("" if np.isnan(p[1]) else f" [{p[1]:.2f}, {p[2]:.2f}]"))
+        row += [str(len(shared)), f"{n_x} / {n_y}", *cells]
+        lines.append("| " + " | ".join(row) + " |")
+    if notes:
+        lines += ["", *(f"- {n}" for n in notes)]
+    return "\n".join(lines) + "\n", summary
+
+
+# ----------------------------------------------------------------------------------------------- figures
+def bootstrap_band(stack: np.ndarray, reps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pointwise mean over the rows of ``stack[seeds, grid]`` (NaN-aware) and its 95 % percentile bootstrap band."""
+    rng = np.random.default_rng(seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(stack, axis=0)
+        if stack.shape[0] < 2:
+            return mean, mean, mean
+        idx = rng.integers(0, stack.shape[0], size=(reps, stack.shape[0]))
+        means = np.nanmean(stack[idx], axis=1)
+        return mean, np.nanquantile(means, 0.025, axis=0), np.nanquantile(means, 0.975, axis=0)
+
+
+def plot_fig5(out: Path, results: list[dict[str, Any]], methods: list[str], envs: list[str], reps: int) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_irp.zoo.plot_curves import COLORS, grid_stack
+
+    fig, axes = plt.subplots(len(envs), len(METRICS), figsize=(4.2 * len(METRICS), 2.8 * len(envs)), squeeze=False)
+    handles: dict[str, Any] = {}
+    for row, env in enumerate(envs):
+        for col, metric in enumerate(METRICS):
+            ax = axes[row][col]
+            for k, method in enumerate(methods):
+                mine = [r for r in results if r["cell"]["method"] == method and r["cell"]["env"] == env]
+                color = COLORS.get(method, f"C{k % 10}")
+                if mine and mine[0]["cell"].get("kind") == "policy":
+                    value = float(np.mean([r["evaluation"][metric] for r in mine]))
+                    handles[method] = ax.axhline(value, color=color, ls=":", lw=1.2)
+                    continue
+                curves = [(np.asarray(r["curve"]["env_steps"], dtype=np.float64),
+                           np.asarray(r["curve"][metric], dtype=np.float64))
+                          for r in mine if r.get("curve", {}).get("env_steps")]  # fmt: skip
+                gs = grid_stack(curves)
+                if gs is None:
+                    continue
+                grid, stack = gs
+                mean, low, high = bootstrap_band(stack, reps)
+                (handles[method],) = ax.plot(grid, mean, color=color, lw=1.4)
+                if stack.shape[0] > 1:
+                    ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
+            if metric != "avg_reward_per_step":
+                ax.set_ylim(-0.03, 1.03)
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(METRIC_LABELS[metric])
+            if col == 0:
+                ax.set_ylabel(scenario_label(env), fontsize=9)
+            if row == len(envs) - 1:
+                ax.set_xlabel("environment steps")
+    names = [m for m in methods if m in handles]
+    fig.legend([handles[m] for m in names], [ALGO_LABELS.get(m, m) for m in names], loc="lower center",
+               ncol=min(len(names), 6), frameon=False)  # fmt: skip
+    fig.suptitle("Training curves (rolling 100 training episodes): mean over seeds, 95 % bootstrap band", fontsize=11)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    path = out / "fig5.png"
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_profile(out: Path, results: list[dict[str, Any]], methods: list[str], envs: list[str], reps: int) -> Path:
+    """rliable's performance profile of the success rate over runs (seeds x scenarios) with 95 % intervals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_irp.zoo.plot_curves import COLORS
+
+    rly, _ = _rliable()
+    taus = np.linspace(0.0, 1.0, 51)
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    for k, method in enumerate(methods):
+        matrix = complete_matrix(results, method, envs, "success_rate")
+        if matrix.size == 0:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            profile, cis = rly.create_performance_profile({method: matrix}, taus, reps=reps)
+        color = COLORS.get(method, f"C{k % 10}")
+        ax.plot(taus, profile[method], color=color, label=f"{ALGO_LABELS.get(method, method)} (n={matrix.shape[0]})")
+        if matrix.shape[0] > 1:
+            ax.fill_between(taus, cis[method][0], cis[method][1], color=color, alpha=0.2, lw=0)
+    ax.set_xlabel(r"success rate $\tau$")
+    ax.set_ylabel(r"fraction of runs with success rate $> \tau$")
+    ax.set_title(f"Performance profile over {len(envs)} scenario(s)", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, frameon=False)
+    fig.tight_layout()
+    path = out / "profile.png"
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("out", help="the campaign's output folder (holding cells/)")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default: 2000)")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    results, _ = load_cells(out)
+    if not results:
+        print(f"campaign_table.py: error: no cell results under {out / 'cells'}", file=sys.stderr)
+        return 2
+    text, _ = build_table(out, args.reps)
+    write_text(out / "table1.md", text)
+    methods, envs, _ = expected_grid(out, results)
+    fig = plot_fig5(out, results, methods, envs, args.reps)
+    profile = plot_profile(out, results, methods, envs, args.reps)
+    print(f"wrote {out / 'table1.md'}, {fig}, {profile} ({len(results)} cells)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
