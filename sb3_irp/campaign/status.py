@@ -73,7 +73,7 @@ def format_status(campaign: Campaign, status: dict[str, Any]) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines = [f"{campaign.path}: {status['total']} cells -> {campaign.output}"]
     lines.append("cells per method x scenario: " + "/".join(STATES))
-    lines += ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)) for row in rows]
+    lines += ["  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in rows]
     counts = {s: sum(1 for v in status["cells"].values() if v == s) for s in STATES}
     lines.append("total: " + ", ".join(f"{counts[s]} {s}" for s in STATES))
     for method, ds in status["durations"].items():
