@@ -1,0 +1,290 @@
+"""The campaign runner: cells, hashes, one-line errors, a tiny campaign on a local pool and on Ray (identical results),
+resume after an interruption, corrupt and stale result files, --max-hours, Ctrl-C; and the table script."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from sb3_irp.campaign import expand_cells, load_campaign
+from sb3_irp.campaign.__main__ import main
+from sb3_irp.campaign.cells import result_path
+from sb3_irp.campaign.runner import estimate_s
+
+REPO = Path(__file__).resolve().parent.parent
+HAVE_RAY = importlib.util.find_spec("ray") is not None
+ENV = "irp-obstacles-v0"
+# a few hundred steps, 50 gradient steps on batches of 16 with [16, 16] nets, 2 evaluation episodes
+TINY = {"learning_starts": 150, "batch_size": 16, "buffer_size": 1000, "policy_kwargs": "dict(net_arch=[16, 16])"}
+
+
+def write_campaign(path: Path, output: str, **changes) -> Path:
+    data = {
+        "output": output,
+        "methods": {"ddpg_control": {"algo": "ddpg_control", "params": TINY}, "ddpg": {"algo": "ddpg", "params": TINY}},
+        "scenarios": [ENV],
+        "seeds": [0, 1],
+        "budget": {"n_timesteps": 200},
+        "evaluation": {"episodes": 2, "seed": 20000},
+    }
+    data.update(changes)
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def metrics_of(out: Path) -> dict[str, tuple]:
+    """What must be identical between runs: every cell's evaluation (paths aside) and learning curve."""
+    found = {}
+    for path in sorted((out / "cells").glob("*/*/seed*.json")):
+        data = json.loads(path.read_text())
+        ev = {k: v for k, v in data["evaluation"].items() if k not in ("model", "output")}
+        found[str(path.relative_to(out))] = (data["hash"], json.dumps(ev, sort_keys=True), json.dumps(data["curve"]))
+    return found
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory) -> tuple[Path, Path]:
+    """The tiny campaign (2 methods x 1 scenario x 2 seeds) run uninterrupted on a local pool of 2 workers."""
+    root = tmp_path_factory.mktemp("campaign")
+    yml = write_campaign(root / "tiny.yml", "out")
+    assert main(["run", str(yml), "--workers", "2"]) == 0
+    return yml, root / "out"
+
+
+# ------------------------------------------------------------------------------------------------ cells
+def test_cells_seed_major_and_hashes(tmp_path):
+    methods = {"ddpg": {"algo": "ddpg"}, "rp": {"algo": "rp", "params": ["horizon:2.0"]}, "zero": {"policy": "zero"}}
+    campaign = load_campaign(write_campaign(tmp_path / "c.yml", "out", methods=methods, seeds=[3, 1, 2],
+                                            scenarios=[ENV, "irp-traffic-v0"]))  # fmt: skip
+    cells = expand_cells(campaign)
+    # seed-major in the file's seed order; every method of a seed before the next seed; a policy once per scenario
+    assert [c.seed for c in cells] == [3] * 6 + [1] * 4 + [2] * 4
+    assert [(c.env, c.method) for c in cells[:6]] == [(e, m) for e in (ENV, "irp-traffic-v0") for m in ("ddpg", "rp", "zero")]
+    assert len({c.hash for c in cells}) == len(cells)
+    rp = next(c for c in cells if c.method == "rp")
+    assert rp.definition["params"] == {"horizon": 2.0} and rp.definition["hyperparams"]["horizon"] == 2.0
+    assert rp.definition["hyperparams"]["gamma"] == 0.99  # the zoo YAML's defaults are part of the definition
+    again = expand_cells(load_campaign(tmp_path / "c.yml"))
+    assert [c.hash for c in again] == [c.hash for c in cells]
+    other = write_campaign(tmp_path / "d.yml", "out", methods=methods, seeds=[3, 1, 2], scenarios=[ENV, "irp-traffic-v0"],
+                           evaluation={"episodes": 3})  # fmt: skip
+    changed = expand_cells(load_campaign(other))
+    assert not {c.hash for c in changed} & {c.hash for c in cells}
+    assert changed[0].definition["evaluation"] == {"episodes": 3, "seed": 10000}  # the test protocol's first seed
+
+
+def test_estimates_by_method_then_kind():
+    from sb3_irp.campaign.cells import Cell
+
+    cell = Cell("rp", ENV, 0, {"kind": "train"})
+    kinds = {"rp": "train", "ddpg": "train", "zero": "policy"}
+    assert estimate_s(cell, {}, kinds) is None
+    assert estimate_s(cell, {"zero": [5.0]}, kinds) is None  # another kind does not count
+    assert estimate_s(cell, {"ddpg": [10.0, 20.0], "zero": [1.0]}, kinds) == 15.0
+    assert estimate_s(cell, {"ddpg": [10.0], "rp": [100.0, 200.0]}, kinds) == 150.0
+
+
+BAD = [
+    ({"methodz": {}}, "methodz: unknown key"),
+    ({"methods": {"x": {"algo": "sac"}}}, "methods.x.algo: unknown algo 'sac'"),
+    ({"methods": {"x": {"algo": "ddpg", "params": {"horizon": 2.0}}}}, "methods.x.params"),
+    ({"methods": {"x": {"algo": "ddpg", "colour": 1}}}, "methods.x.colour: unknown key"),
+    ({"methods": {"x": {"policy": "genius"}}}, "methods.x.policy: unknown policy 'genius'"),
+    ({"methods": {"x": {"algo": "ddpg", "params": {"batch_size": -5}}}}, "methods.x.params"),
+    ({"scenarios": ["irp-traffic-v9"]}, "scenarios[0]"),
+    ({"seeds": [0, -1]}, "seeds[1]: must be at least 0"),
+    ({"seeds": [0, 0]}, "seeds: a seed is listed twice"),
+    ({"seeds": "0-4"}, "seeds: must be a non-empty list"),
+    ({"budget": {"n_timesteps": 0}}, "budget.n_timesteps: must be at least 1"),
+    ({"budget": {"n_timesteps": 2.5}}, "budget.n_timesteps: must be an integer"),
+    ({"evaluation": {"episodes": 0}}, "evaluation.episodes: must be at least 1"),
+]
+
+
+@pytest.mark.parametrize("change, expected", BAD, ids=[b[1].split(":")[0] for b in BAD])
+def test_bad_campaign_files_one_line_errors(tmp_path, capsys, change, expected):
+    yml = write_campaign(tmp_path / "bad.yml", "out", **change)
+    with pytest.raises(SystemExit) as exc:
+        main(["status", str(yml)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("sb3_irp.campaign: error: ") and expected in err[0], err
+
+
+def test_missing_file_and_missing_key(tmp_path, capsys):
+    for argv, expected in ((["status", str(tmp_path / "nope.yml")], "campaign file not found"),
+                           (["run", str(tmp_path / "m.yml")], "budget: missing")):  # fmt: skip
+        data = yaml.safe_load(write_campaign(tmp_path / "m.yml", "out").read_text())
+        del data["budget"]
+        (tmp_path / "m.yml").write_text(yaml.safe_dump(data))
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2 and expected in capsys.readouterr().err
+
+
+def test_max_hours_zero_starts_nothing(tmp_path, capsys):
+    yml = write_campaign(tmp_path / "c.yml", "out")
+    assert main(["run", str(yml), "--max-hours", "0"]) == 0
+    assert not list((tmp_path / "out").rglob("seed*.json"))
+    assert "4 cell(s) not started" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------------------------ runs
+def test_local_run_writes_complete_cells(local_run):
+    yml, out = local_run
+    campaign = load_campaign(yml)
+    cells = expand_cells(campaign)
+    for cell in cells:
+        data = json.loads(result_path(out, cell).read_text())
+        assert data["hash"] == cell.hash and data["cell"] == cell.definition
+        assert data["commit"] != "" and data["duration_s"] > data["train_s"] > 0
+        assert data["evaluation"]["episodes"] == 2 and data["evaluation"]["seeds"] == [20000, 20001]
+        assert data["curve"]["env_steps"] and max(data["curve"]["env_steps"]) <= 200
+        csv = result_path(out, cell).with_name(f"seed{cell.seed}.curve.csv").read_text().splitlines()
+        assert csv[0] == "env_steps,avg_reward_per_step,collision_rate,success_rate,metrics_episodes"
+        assert len(csv) == 1 + len(data["curve"]["env_steps"])
+    assert not list(out.rglob("*.tmp-*"))
+    assert (out / ".gitignore").read_text().count("scratch/") == 1
+    # a re-run finds everything done and starts nothing
+    report_lines = subprocess_free_rerun(yml)
+    assert "0 to run" in report_lines
+
+
+def subprocess_free_rerun(yml: Path) -> str:
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["run", str(yml), "--workers", "2"]) == 0
+    return buf.getvalue()
+
+
+def test_status_and_changed_definition(local_run, tmp_path, capsys):
+    yml, out = local_run
+    assert main(["status", str(yml)]) == 0
+    text = capsys.readouterr().out
+    assert "ddpg_control  0/0/2/0" not in text and "total: 4 done, 0 running, 0 missing, 0 failed" in text
+    assert "measured: ddpg" in text and "estimated hours left: 0.00" in text
+    # the same output folder, ddpg's batch size changed: its two cells are stale (run again), ddpg_control's are done
+    methods = {"ddpg_control": {"algo": "ddpg_control", "params": TINY},
+               "ddpg": {"algo": "ddpg", "params": {**TINY, "batch_size": 8}}}
+    changed = write_campaign(yml.parent / "changed.yml", "out", methods=methods)
+    assert main(["status", str(changed)]) == 0
+    text = capsys.readouterr().out
+    assert "ddpg_control  2/0/0/0" in text and "ddpg          0/0/2/0" in text and text.count("stale: ") == 2
+    assert main(["run", str(changed), "--dry-run"]) == 0
+    text = capsys.readouterr().out
+    assert text.count("would run ddpg/") == 2 and "would run ddpg_control" not in text
+
+
+def test_resume_corrupt_and_ray_equal_uninterrupted(local_run, tmp_path, capsys):
+    """An interrupted campaign (one cell finished, one result file corrupt, two never run) resumed on a local Ray
+    instance (on the local pool without ray) gives exactly the uninterrupted local run's results."""
+    yml, out = local_run
+    again = write_campaign(tmp_path / "again.yml", "out")
+    cells = expand_cells(load_campaign(again))
+    kept, corrupt = cells[0], cells[1]
+    result_path(tmp_path / "out", kept).parent.mkdir(parents=True)
+    shutil.copy(result_path(out, kept), result_path(tmp_path / "out", kept))
+    result_path(tmp_path / "out", corrupt).parent.mkdir(parents=True, exist_ok=True)
+    result_path(tmp_path / "out", corrupt).write_text(result_path(out, corrupt).read_text()[:100])  # truncated
+    before = result_path(tmp_path / "out", kept).stat().st_mtime_ns
+    flags = ["--ray", "local"] if HAVE_RAY else []
+    assert main(["run", str(again), "--workers", "2", *flags]) == 0
+    text = capsys.readouterr().out
+    assert "3 to run" in text and f"corrupt: {result_path(tmp_path / 'out', corrupt)}" in text
+    assert result_path(tmp_path / "out", kept).stat().st_mtime_ns == before  # a done cell is not run again
+    assert metrics_of(tmp_path / "out") == metrics_of(out)
+    if not HAVE_RAY:
+        pytest.skip("ray not installed: resumed on the local pool only (pip install -e '.[cluster]')")
+
+
+def test_ctrl_c_stops_cleanly(tmp_path):
+    yml = write_campaign(tmp_path / "c.yml", "out", budget={"n_timesteps": 100000})
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "sb3_irp.campaign", "run", str(yml), "--workers", "1"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)  # fmt: skip
+    lines = []
+    for line in proc.stdout:
+        lines.append(line)
+        if "start " in line:
+            break
+    time.sleep(8.0)  # the worker is importing or training
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=60)
+    text = "".join(lines) + rest
+    assert proc.returncode == 130, text
+    assert "interrupted: 0/4 cells done (0 in this run); 1 running cell(s) stopped" in text
+    assert not list((tmp_path / "out").rglob("seed*.json")) and not list((tmp_path / "out").rglob("*.tmp-*"))
+
+
+# ------------------------------------------------------------------------------------------------ table
+def _synthetic(out: Path) -> None:
+    """Cells of 5 methods + a reference policy on 2 scenarios x 3 seeds; irp_up better than irp on every seed; rp
+    misses seed 2 of scenario 2."""
+    envs, seeds = [ENV, "irp-traffic-v0"], [0, 1, 2]
+    methods = {"ddpg_control": {"algo": "ddpg_control"}, "ddpg": {"algo": "ddpg"}, "rp": {"algo": "rp"},
+               "irp": {"algo": "irp"}, "irp_up": {"algo": "irp_up"}, "zero": {"policy": "zero"}}  # fmt: skip
+    cells = []
+    rank = {m: i for i, m in enumerate(methods)}
+    for seed in seeds:
+        for env in envs:
+            for method, spec in methods.items():
+                if "policy" in spec and seed > 0:
+                    continue
+                cells.append({"method": method, "env": env, "seed": seed, "hash": "x"})
+                if method == "rp" and env == "irp-traffic-v0" and seed == 2:
+                    continue
+                success = 0.1 * rank[method] + 0.02 * seed
+                steps = list(range(0, 1000, 100))
+                data = {
+                    "hash": "x",
+                    "cell": {"method": method, "env": env, "seed": seed, "kind": "policy" if "policy" in spec else "train"},
+                    "evaluation": {"success_rate": success, "collision_rate": 1 - success, "avg_reward_per_step": success / 4},
+                    "curve": {"env_steps": [] if "policy" in spec else steps,
+                              "avg_reward_per_step": [success / 4 * s / 900 for s in steps] if "policy" not in spec else [],
+                              "collision_rate": [1 - success * s / 900 for s in steps] if "policy" not in spec else [],
+                              "success_rate": [success * s / 900 for s in steps] if "policy" not in spec else []},
+                }  # fmt: skip
+                path = out / "cells" / method / env / f"seed{seed}.json"
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(data))
+    info = {"methods": methods, "scenarios": envs, "seeds": seeds, "cells": cells}
+    (out / "campaign.json").write_text(json.dumps(info))
+    (out / "cells" / "irp" / ENV / "seed9.json").write_text("{not json")
+
+
+def test_campaign_table_on_synthetic_cells(tmp_path):
+    spec = importlib.util.spec_from_file_location("campaign_table", REPO / "scripts" / "campaign_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    _synthetic(tmp_path)
+    assert table.main([str(tmp_path), "--reps", "200"]) == 0
+    text = (tmp_path / "table1.md").read_text()
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if line.startswith("| ")}
+    # Baseline 2 on scenario 1: success 0.10, 0.12, 0.14 over seeds -> mean 12.0 %, IQM 12.0 %, the paper's 70.95 %
+    lines = [line for line in text.splitlines() if line.startswith("| Baseline 2 (`ddpg`)")]
+    assert lines[0].split(" | ")[1] == "3/3" and lines[0].split(" | ")[2].startswith("12.0 [") and " 71.0 " in lines[0]
+    rp_lines = [line for line in text.splitlines() if line.startswith("| RP (`rp`)")]
+    assert rp_lines[1].split(" | ")[1] == "2/3 (missing)"
+    assert "`zero` | 1/1 | 50.0 | 50.0 |" in text  # a reference policy: one run, no interval, no paper number
+    # irp_up beats irp on every seed and scenario: P = 1 with a degenerate interval; collision (lower) as well
+    poi = rows["IRP+UP vs IRP"].split(" | ")
+    assert poi[1:4] == ["2", "3 / 3", "1.00 [1.00, 1.00]"] and poi[4].startswith("1.00")
+    assert "| RP vs Baseline 2 | 2 | 2 / 3 |" in text  # on the seeds rp has in both scenarios
+    assert "not a cell result" in text
+    for name in ("fig5.png", "profile.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    assert np.isfinite(table.interval(np.array([[0.1], [0.2], [0.3]]), "iqm", 100)[1])
