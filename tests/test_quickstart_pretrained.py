@@ -40,3 +40,13 @@ def test_pretrained_demo_gifs_the_first_success_else_the_first_episode(tmp_path)
     expected = next((e for e in episodes if e["is_success"]), episodes[0])
     shown = json.loads((tmp_path / "demo" / "pretrained_gif_episode.json").read_text())["per_episode"][0]
     assert shown["seed"] == expected["seed"] and shown["outcome"] == expected["outcome"] == out["gif_outcome"]
+
+
+def test_the_repository_ships_a_pretrained_model_the_demo_finds():
+    from sb3_irp.zoo.meta import model_identity
+    from sb3_irp.zoo.quickstart import PRETRAINED
+
+    shipped = [m for m in PRETRAINED if m.is_file()]
+    assert shipped, f"none of {[str(m) for m in PRETRAINED]} exists"
+    algo, env = model_identity(shipped[0])
+    assert shipped[0].name == f"{algo}-{env}.zip"  # the file name says what the model is

@@ -1,8 +1,9 @@
 """``python -m sb3_irp.zoo.quickstart``: a pretrained IRP+UP agent in traffic, then a short training run.
 
-First, if the repository ships a pretrained model (``results/models/irp_up-irp-traffic-v0.zip``, see
-``results/models/README.md``), it is evaluated on a few validation episodes (seeds from 20000) and a GIF of
-the first one it succeeds in is written: the product working. Then the training demo:
+First, the first pretrained model the repository ships among :data:`PRETRAINED` (``results/models/``, see
+its README: the campaign's IRP+UP in traffic once it exists, until then the best current run) is evaluated
+on a few validation episodes (seeds from 20000) and a GIF of the first one it succeeds in is written: the
+product working. Then the training demo:
 Runs ``python -m sb3_irp.train --algo irp_up --env irp-obstacles-v0`` with ``zoo_configs/irp_up.yml`` and a
 small budget (``-n``, default 5000 steps, with ``learning_starts`` 1000 and ``batch_size`` 64 instead of the
 paper-scale 5000 / 256 so that it fits in a few minutes on 2 CPU cores), a progress bar and two small
@@ -22,8 +23,9 @@ from pathlib import Path
 
 ALGO = "irp_up"
 ENV = "irp-obstacles-v0"
-#: the shipped model shown first (``results/models/`` next to the package in a source checkout)
-PRETRAINED = Path(__file__).resolve().parents[2] / "results" / "models" / "irp_up-irp-traffic-v0.zip"
+MODELS = Path(__file__).resolve().parents[2] / "results" / "models"  # next to the package in a source checkout
+#: the shipped models the demo looks for, in order: the campaign's IRP+UP in traffic, then the best current run
+PRETRAINED = (MODELS / "irp_up-irp-traffic-v0.zip", MODELS / "rp-irp-obstacles-v0.zip")
 
 
 def show_pretrained(model: Path, out_dir: Path, tries: int = 10) -> dict | None:
@@ -57,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("-f", "--log-folder", default="logs", help="rl_zoo3 log folder (default: logs)")
     p.add_argument("--seed", type=int, default=0, help="training seed (default: 0)")
     p.add_argument("--episodes", type=int, default=5, help="evaluation episodes after training (default: 5)")
-    p.add_argument("--pretrained", type=Path, default=PRETRAINED, help="pretrained model shown first")
+    p.add_argument("--pretrained", type=Path, default=None, help="pretrained model shown first (default: PRETRAINED)")
     p.add_argument("train_args", nargs=argparse.REMAINDER, help="extra sb3_irp.train arguments after --")
     args = p.parse_args(argv)
     extra = [a for a in args.train_args if a != "--"]
@@ -68,7 +70,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     from sb3_irp import evaluate, train
     from sb3_irp.zoo.cli import one_line_errors
 
-    pretrained = show_pretrained(args.pretrained, Path(args.log_folder) / "pretrained")
+    shipped = args.pretrained or next((m for m in PRETRAINED if m.is_file()), PRETRAINED[0])
+    pretrained = show_pretrained(shipped, Path(args.log_folder) / "pretrained")
 
     learning_starts = min(1000, max(args.n_timesteps // 5, 1))
     train_argv = [
@@ -107,7 +110,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"Done in {time.time() - start:.0f} s (training {trained:.0f} s).")
     if pretrained is not None:
         print(
-            f"  pretrained:  {pretrained['gif']}   (GIF of the pretrained IRP+UP agent, outcome {pretrained['gif_outcome']};"
+            f"  pretrained:  {pretrained['gif']}   (GIF of the pretrained {pretrained['algo']} agent on {pretrained['env']},"
+            f" outcome {pretrained['gif_outcome']};"
             f" success {pretrained['success_rate']:.0%} on {pretrained['episodes']} validation episodes)"
         )
     print("  demo run (too short to learn the task; it shows the pipeline):")
