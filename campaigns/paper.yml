@@ -23,9 +23,9 @@ methods:
   # clip. (The two critics of policy_kwargs are shared by every row, baselines included.)
   irp_paper: {algo: irp, params: {clip_bootstrap: false}}
   irp_up_paper: {algo: irp_up, params: {clip_bootstrap: false}}
-  # SB3's n-step DDPG on goals (the paper's "N-step SARSA" prior art of RP): n = the 3-s horizon in 0.1-s steps.
+  # SB3's n-step DDPG on goals (the paper's "N-step SARSA" prior art of RP): n = the 3-s horizon in 0.2-s steps.
   # SB3 2.9.2's DDPG takes n_steps and then builds its NStepReplayBuffer (no replay_buffer_class is set)
-  ddpg_nstep: {algo: ddpg, params: {n_steps: 30}}
+  ddpg_nstep: {algo: ddpg, params: {n_steps: 15}}
   # reference policies, evaluated on the same episodes without training (one cell per scenario)
   zero: {policy: zero}
   random: {policy: random}
@@ -35,8 +35,9 @@ methods:
 scenarios: [irp-obstacles-v0, irp-traffic-v0, irp-lane-change-v0, irp-overtake-v0]
 seeds: [0, 1, 2, 3, 4]
 
-# PLACEHOLDER: 2e5 environment steps, the YAML's budget; the method study decides the campaign's budget
-budget: {n_timesteps: 200000}
+# the zoo configs' budget: 1e5 steps of 0.2 s (5.6 driving hours, the paper's 2e5 steps of 0.1 s), chosen so that
+# one run of any method takes at most 30 min on one core (docs/algorithm.md, "Policy period, networks and budget")
+budget: {n_timesteps: 100000}
 
 # the test protocol (docs/usage.md, "Experiment protocol"): 200 episodes, episode i reset with seed 10000 + i
 evaluation: {episodes: 200, seed: 10000}

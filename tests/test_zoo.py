@@ -61,7 +61,7 @@ def test_zoo_configs_fair_and_complete():
     varied = {"env_kwargs"}  # action type and uncertainty flag, checked below
     irp_only = {"horizon", "clip_bootstrap"}
     reference = loaded["irp_up"][SCENARIOS[0]]
-    assert reference["policy_kwargs"] == "dict(net_arch=[400, 300], n_critics=2)" and reference["gamma"] == 0.99
+    assert reference["policy_kwargs"] == "dict(net_arch=[128, 128], n_critics=2)" and reference["gamma"] == 0.98
     assert reference["noise_type"] == "ornstein-uhlenbeck" and reference["noise_tau"] == 1.0
     for algo, sections in loaded.items():
         assert set(sections) == set(SCENARIOS), algo
@@ -74,6 +74,8 @@ def test_zoo_configs_fair_and_complete():
                 assert hp["clip_bootstrap"] is True and hp["horizon"] == reference["horizon"], (algo, env)
             config = hp["env_kwargs"]["config"]
             assert config == {
+                "policy_frequency": 5,  # every method decides at the same rate, with 3-s predictions
+                "prediction_steps": 15,
                 "action": "control" if algo == "ddpg_control" else "goal",
                 "uncertainty": algo == "irp_up",
             }, (algo, env)

@@ -12,32 +12,33 @@
 
 # scenario 1: lane following with static obstacles
 irp-obstacles-v0: &defaults
-  # budget: 2e5 environment steps per scenario and seed, ~1500-2500 episodes of 7-17 s at 10 Hz;
-  # the same for all methods (the x axis of the paper's curves)
-  n_timesteps: !!float 2e5
+  # budget: 1e5 environment steps at 5 Hz (5.6 driving hours, as the paper's 2e5 steps of 0.1 s)
+  # per scenario and seed, the same for all methods (the x axis of the paper's curves); chosen so that one run of any method takes at
+  # most 30 min on one core (docs/algorithm.md, "Policy period, networks and budget")
+  n_timesteps: !!float 1e5
   policy: MlpPolicy
-  # the original DDPG paper's actor and critic, two hidden layers of 400 and 300 units; two critics
+  # two hidden layers of 128 units (the DDPG paper's 400 and 300 cost 2-4x more per update and did not fit
+  # the 30-min budget; the method study's runs used 128 x 128: results/validation/period); two critics
   # whose minimum is the bootstrap value (TD3's clipped double Q): with one critic the target diverged
   # in the learning checks (targets 1e3-1e7 above the largest possible return; docs/algorithm.md, "Two critics")
-  policy_kwargs: "dict(net_arch=[400, 300], n_critics=2)"
-  # one Adam learning rate for actor and critic (SB3 has one): 3e-4, between DDPG's 1e-4 (actor) and
-  # 1e-3 (critic) and the common TD3/SAC default
-  learning_rate: !!float 3e-4
+  policy_kwargs: "dict(net_arch=[128, 128], n_critics=2)"
+  # one Adam learning rate for actor and critic (SB3 has one): 1e-3, the DDPG paper's critic rate, which the
+  # learning checks of the small budgets used
+  learning_rate: !!float 1e-3
   # the whole budget fits: no transition is ever overwritten, so no method is favoured by forgetting
-  buffer_size: 200000
-  batch_size: 256
-  # the paper's discount (horizon ~100 steps = 10 s, about an episode)
-  gamma: 0.99
+  buffer_size: 100000
+  batch_size: 128
+  # 0.98 per 0.2-s step = 0.99 per 0.1-s step: the paper's discount per second (horizon ~10 s, about an episode)
+  gamma: 0.98
   # SB3's default Polyak coefficient for DDPG/TD3
   tau: 0.005
-  # 5000 random-policy steps (~50 episodes) before the first gradient step, so that the first batches
-  # are not dominated by a handful of episodes
-  learning_starts: 5000
+  # 1000 random-policy steps (~15 episodes at 5 Hz) before the first gradient step
+  learning_starts: 1000
   # one gradient step per env step (the DDPG paper's ratio)
   train_freq: 1
   gradient_steps: 1
   # exploration noise in the normalized [-1, 1] action space, correlated over ~1 s (Ornstein-Uhlenbeck,
-  # stationary std 0.3, sb3_irp.noise): a goal re-planned every 0.1 s averages i.i.d. offsets away, a
+  # stationary std 0.3, sb3_irp.noise): a goal re-planned every policy step averages i.i.d. offsets away, a
   # held offset is a manoeuvre the car drives. In the learning checks it made RP learn scenario 1 at the
   # default weights (4 of 4 seeds; 0 of 2 with i.i.d. noise; results/archive/investigation_log.md, section 8).
   # noise_tau is ours: rl_zoo3's plain ornstein-uhlenbeck is a random walk over an episode here
@@ -46,6 +47,11 @@ irp-obstacles-v0: &defaults
   noise_tau: 1.0
   env_kwargs:
     config:
+      # a decision every 0.2 s (the paper: 0.1 s): the same success as 10 Hz at the same driving time for
+      # 63 % of the cost (RP, 3 validation seeds; docs/algorithm.md, "Policy period, networks and budget");
+      # the env's 3-s predictions in 15 steps of 0.2 s
+      policy_frequency: 5
+      prediction_steps: 15
       # trajectory goal (T, d, s, s_dot), planned with Werling quintics
       action: goal
       # no uncertainty propagation: plain l, w (the env's noise is on for every method)
