@@ -74,7 +74,10 @@ def test_cells_seed_major_and_hashes(tmp_path):
     assert len({c.hash for c in cells}) == len(cells)
     rp = next(c for c in cells if c.method == "rp")
     assert rp.definition["params"] == {"horizon": 2.0} and rp.definition["hyperparams"]["horizon"] == 2.0
-    assert rp.definition["hyperparams"]["gamma"] == 0.99  # the zoo YAML's defaults are part of the definition
+    from sb3_irp.zoo import config_path
+
+    yaml_gamma = yaml.safe_load(config_path("rp").read_text())[ENV]["gamma"]
+    assert rp.definition["hyperparams"]["gamma"] == yaml_gamma  # the zoo YAML's defaults are part of the definition
     again = expand_cells(load_campaign(tmp_path / "c.yml"))
     assert [c.hash for c in again] == [c.hash for c in cells]
     other = write_campaign(tmp_path / "d.yml", "out", methods=methods, seeds=[3, 1, 2], scenarios=[ENV, "irp-traffic-v0"],
