@@ -226,7 +226,7 @@ def test_ctrl_c_stops_cleanly(tmp_path):
             break
     time.sleep(8.0)  # the worker is importing or training
     proc.send_signal(signal.SIGINT)
-    rest, _ = proc.communicate(timeout=60)
+    rest, _ = proc.communicate(timeout=180)  # generous: a fresh machine imports slowly
     text = "".join(lines) + rest
     assert proc.returncode == 130, text
     assert "interrupted: 0/4 cells done (0 in this run); 1 running cell(s) stopped" in text

@@ -239,10 +239,15 @@ def test_cli_bad_buffer_on_resume(resumable, tmp_path, capsys, name, expected):
 def test_n_below_learning_starts_warns(tmp_path, capsys):
     from sb3_irp.train import prepare_argv
 
-    prepare_argv(["--algo", "ddpg", "--env", ENV, "-n", "100", "-f", str(tmp_path)])
+    import yaml
+
+    from sb3_irp.zoo import config_path
+
+    starts = yaml.safe_load(config_path("ddpg").read_text())[ENV]["learning_starts"]
+    prepare_argv(["--algo", "ddpg", "--env", ENV, "-n", str(starts // 2), "-f", str(tmp_path)])
     err = capsys.readouterr().err
-    assert "warning: -n 100 is not above learning_starts=5000" in err and "no gradient update" in err
-    prepare_argv(["--algo", "ddpg", "--env", ENV, "-n", "6000", "-f", str(tmp_path)])
+    assert f"warning: -n {starts // 2} is not above learning_starts={starts}" in err and "no gradient update" in err
+    prepare_argv(["--algo", "ddpg", "--env", ENV, "-n", str(starts + 1000), "-f", str(tmp_path)])
     assert "warning" not in capsys.readouterr().err
 
 
