@@ -6,7 +6,7 @@ on a few validation episodes (seeds from 20000) and a GIF of the first one it su
 product working. Then the training demo:
 Runs ``python -m sb3_irp.train --algo irp_up --env irp-obstacles-v0`` with ``zoo_configs/irp_up.yml`` and a
 small budget (``-n``, default 5000 steps, with ``learning_starts`` 1000 and ``batch_size`` 64 instead of the
-paper-scale 5000 / 256 so that it fits in a few minutes on 2 CPU cores), a progress bar and two small
+configs' 1000 / 128 so that it fits in a few minutes on 2 CPU cores), a progress bar and two small
 evaluations; then ``python -m sb3_irp.evaluate`` on a few seeded episodes with a GIF of the first one, and the
 training curves (reward, collision and success rate of the training episodes) as a PNG next to the
 model. Prints where the model, the TensorBoard logs, the GIF and the curves are. Extra arguments go to ``sb3_irp.train``
