@@ -237,10 +237,9 @@ def test_cli_bad_buffer_on_resume(resumable, tmp_path, capsys, name, expected):
 
 
 def test_n_below_learning_starts_warns(tmp_path, capsys):
-    from sb3_irp.train import prepare_argv
-
     import yaml
 
+    from sb3_irp.train import prepare_argv
     from sb3_irp.zoo import config_path
 
     starts = yaml.safe_load(config_path("ddpg").read_text())[ENV]["learning_starts"]
