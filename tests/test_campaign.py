@@ -217,8 +217,11 @@ def test_resume_corrupt_and_ray_equal_uninterrupted(local_run, tmp_path, capsys)
 def test_ctrl_c_stops_cleanly(tmp_path):
     yml = write_campaign(tmp_path / "c.yml", "out", budget={"n_timesteps": 100000})
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    # a terminal's Ctrl-C: SIGINT at its default disposition in the child (a shell's background job, such as a CI
+    # script run with `&`, starts its children with SIGINT ignored, and Python then installs no KeyboardInterrupt)
     proc = subprocess.Popen([sys.executable, "-m", "sb3_irp.campaign", "run", str(yml), "--workers", "1"], cwd=tmp_path,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)  # fmt: skip
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     lines = []
     for line in proc.stdout:
         lines.append(line)
@@ -226,7 +229,7 @@ def test_ctrl_c_stops_cleanly(tmp_path):
             break
     time.sleep(8.0)  # the worker is importing or training
     proc.send_signal(signal.SIGINT)
-    rest, _ = proc.communicate(timeout=180)  # generous: a fresh machine imports slowly
+    rest, _ = proc.communicate(timeout=60)
     text = "".join(lines) + rest
     assert proc.returncode == 130, text
     assert "interrupted: 0/4 cells done (0 in this run); 1 running cell(s) stopped" in text

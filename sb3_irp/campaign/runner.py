@@ -168,9 +168,6 @@ class LocalExecutor:
 
     def close(self, cancel: bool) -> None:
         if cancel:
-            # kill the workers first: Pool.terminate() alone can wait on a worker that is still starting up
-            for worker in getattr(self.pool, "_pool", []):
-                worker.kill()
             self.pool.terminate()
         else:
             self.pool.close()
