@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -225,7 +224,7 @@ def plot_critic_error(results: list[dict[str, Any]], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_irp.common.io import atomic_write
+    from sb3_irp.common.io import save_figure
 
     fig, axes = plt.subplots(1, len(results), figsize=(4.2 * len(results), 4), squeeze=False)
     for ax, res in zip(axes[0], results, strict=True):
@@ -246,7 +245,4 @@ def plot_critic_error(results: list[dict[str, Any]], path: str) -> None:
         ax.set_ylabel("critic min_i Q_i(o_t, a_t)")
         fig.colorbar(sc, ax=ax, label="time in episode (s)")
     fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)

@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from sb3_irp.common.io import write_text
+from sb3_irp.common.io import save_figure, write_text
 
 SCENARIOS = ("irp-obstacles-v0", "irp-traffic-v0", "irp-lane-change-v0", "irp-overtake-v0")
 POLICIES = ("zero", "random", "lane_keeper", "lattice")
@@ -104,10 +104,7 @@ def plot(cells: dict[tuple[str, str], dict], path: Path) -> None:
     axes[0].legend(fontsize=8)
     fig.suptitle("Reference policies on the held-out episodes (95 % Wilson intervals)", fontsize=10)
     fig.tight_layout()
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    tmp.replace(path)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> int:

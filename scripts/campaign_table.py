@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_irp.common.io import atomic_write, write_text
+from sb3_irp.common.io import save_figure, write_text
 from sb3_irp.zoo import ALGO_LABELS, SCENARIOS, ZOO_ALGOS
 from sb3_irp.zoo.paper import PAPER_ORDER, PAPER_TABLE_1
 from sb3_irp.zoo.tblogs import METRIC_LABELS, METRICS, ordered, scenario_label
@@ -289,9 +289,7 @@ def plot_fig5(out: Path, results: list[dict[str, Any]], methods: list[str], envs
     fig.suptitle("Training curves (rolling 100 training episodes): mean over seeds, 95 % bootstrap band", fontsize=11)
     fig.tight_layout(rect=(0, 0.06, 1, 0.97))
     path = out / "fig5.png"
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -325,9 +323,7 @@ def plot_profile(out: Path, results: list[dict[str, Any]], methods: list[str], e
     ax.legend(fontsize=7, frameon=False)
     fig.tight_layout()
     path = out / "profile.png"
-    with atomic_write(path, "wb") as f:
-        fig.savefig(f, format="png", dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 

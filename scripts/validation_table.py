@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_irp.common.io import write_text
+from sb3_irp.common.io import save_figure, write_text
 
 METRICS = ("avg_reward_per_step", "collision_rate", "success_rate")
 RATES = ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "off_lane_at_goal_rate")
@@ -194,11 +194,7 @@ def plot_curves(study: Path, path: Path) -> bool:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure(fig, path)
     return True
 
 

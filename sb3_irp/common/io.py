@@ -75,3 +75,15 @@ def write_text(path: str | os.PathLike, text: str) -> None:
     """``Path(path).write_text(text)`` through :func:`atomic_write` (UTF-8)."""
     with atomic_write(path, "w", encoding="utf-8") as f:
         f.write(text)
+
+
+def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> None:
+    """``fig.savefig`` into ``path`` through :func:`atomic_write` (format from the suffix, PNG without one),
+    creating the parent folders; the figure is closed afterwards."""
+    import matplotlib.pyplot as plt
+
+    final = Path(os.fsdecode(path))
+    final.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(final, "wb") as f:
+        fig.savefig(f, format=final.suffix.lstrip(".") or "png", dpi=dpi)
+    plt.close(fig)

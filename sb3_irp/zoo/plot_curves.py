@@ -18,10 +18,10 @@ from __future__ import annotations
 import argparse
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
+from sb3_irp.common.io import save_figure
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS
 from sb3_irp.zoo.tblogs import (
     FAMILIES,
@@ -135,9 +135,7 @@ def plot(runs, columns: list[tuple[str, str, bool]], title: str, smooth: float, 
     )
     fig.suptitle(f"{title} during training ({band_text}" + (f", EMA {smooth}" if smooth > 0 else "") + ")", fontsize=11)
     fig.tight_layout(rect=(0, 0.05, 1, 0.97))
-    Path(output).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(output, dpi=dpi)
-    plt.close(fig)
+    save_figure(fig, output, dpi=dpi)
     return output
 
 
