@@ -42,17 +42,17 @@ import torch as th
 
 import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
+from sb3_irp.irp.counterfactual import predicted_first_step
 from sb3_irp.irp.targets import min_q
-from sb3_irp.world import advance, goal_from_action, plan, reward
 
 DIMS = ("T", "d", "s", "v")
 
 
 def first_reward(ego, action, others, mask, road, spec) -> th.Tensor:
     """``R_{t, delta}`` the world model predicts for ``action`` (``[B, 1]``): one ``dt`` along its plan."""
-    ego1 = advance(ego, plan(ego, goal_from_action(action, ego, road, spec)), th.tensor(spec.dt, dtype=ego.dtype))
-    r, _, _ = reward(ego, ego1, others[:, :, 1], mask, road, spec)
-    return r[:, None]
+    zeros = th.zeros(len(ego), 1)
+    world = WorldReplayBufferSamples(None, action, None, zeros, zeros, None, ego, others, mask, road)
+    return predicted_first_step(world, action, spec)[0]
 
 
 def line_stats(y: th.Tensor, q: th.Tensor, ends: th.Tensor, values: th.Tensor, anchor: th.Tensor) -> dict:

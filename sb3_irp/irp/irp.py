@@ -26,6 +26,7 @@ from sb3_irp.common import saving
 from sb3_irp.common.errors import InputError
 from sb3_irp.common.validation import check_batch_fits, check_off_policy_args, check_seconds
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
+from sb3_irp.irp.counterfactual import with_counterfactual_actions
 from sb3_irp.irp.targets import (
     PREDICTIONS,
     TargetBuilder,
@@ -111,6 +112,10 @@ class IRP(DDPG):
         downward (``docs/algorithm.md``, "Bootstrap clip"). Not in the paper; ``False`` is the paper's
         target. Needs a reward bounded above (no positive penalty weight); without a floor only the
         upper clip applies.
+    :param counterfactual_actions: ``M``: every critic update also fits ``Q`` at ``M`` actions per sampled
+        transition drawn uniformly in ``[-1, 1]^4``, with targets from the same world model (the first
+        reward predicted instead of received; :mod:`sb3_irp.irp.counterfactual`). ``0`` (default) is the
+        paper's update, at the stored actions only. Not in the paper.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -146,6 +151,7 @@ class IRP(DDPG):
         rollout_dtype: str = "float32",
         replan_period: float | None = None,
         clip_bootstrap: bool = True,
+        counterfactual_actions: int = 0,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -164,6 +170,9 @@ class IRP(DDPG):
             gradient_steps=gradient_steps,
         )
         check_seconds("horizon", horizon)
+        m = counterfactual_actions
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+            raise InputError(f"counterfactual_actions must be an int >= 0, got {counterfactual_actions!r}")
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
         super().__init__(
@@ -195,6 +204,7 @@ class IRP(DDPG):
         self.rollout_dtype = rollout_dtype
         self.replan_period = replan_period
         self.clip_bootstrap = clip_bootstrap
+        self.counterfactual_actions = int(counterfactual_actions)
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
         #: the divergence warning of ``train()`` was given (once per model)
@@ -493,10 +503,13 @@ class IRP(DDPG):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
 
             with th.no_grad():
-                out = self._target_builder(replay_data, self.actor_target, self.critic_target)
+                # the stored rows first, then the counterfactual ones (none by default)
+                batch = with_counterfactual_actions(replay_data, self.counterfactual_actions, self._world_spec)
+                out = self._target_builder(batch, self.actor_target, self.critic_target)
                 target_q_values = out.target
+                out = TargetOutput(*(x[: replay_data.actions.shape[0]] for x in out))  # diagnostics: stored rows
 
-            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+            current_q_values = self.critic(batch.observations, batch.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
             assert isinstance(critic_loss, th.Tensor)
             critic_losses.append(critic_loss.item())

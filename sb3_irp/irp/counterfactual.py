@@ -1,0 +1,68 @@
+"""Counterfactual actions: critic samples at actions the agent did not take, with world-model targets.
+
+DDPG fits ``Q(s, a)`` only at the stored actions, which cluster around the actor's output plus
+exploration noise; away from them ``Q`` is an extrapolation. RP's target needs no real transition
+beyond ``s_t``: the planned trajectory of any goal and the stored predictions of the others give
+``y(s_t, a)`` for every ``a``, except the first reward ``r_t``, which the env paid for the taken action
+only. For a counterfactual action the world model predicts that reward too, on the stored (true,
+un-inflated) world, as the env computes it::
+
+    ego_1 = advance(ego_0, plan(ego_0, goal(a, ego_0)), dt)
+    r_0, collided, offroad = g(ego_0, ego_1, others[:, :, 1])          (sb3_irp.world.reward)
+
+and a predicted collision or exit in that first step ends the rollout there (``done``), as a real
+terminal does. ``IRP(counterfactual_actions=M)`` adds ``M`` such actions per sampled transition to
+every critic update, drawn uniformly in ``[-1, 1]^4``. The reason (``results/validation/``,
+``research/standing.py``): behind a parked car RP's own target ranks a pass above standing, but the
+critic, fitted only near the actions the standing policy takes, does not, so the actor never turns.
+"""
+
+from __future__ import annotations
+
+import torch as th
+
+from sb3_irp.irp.buffer import WorldReplayBufferSamples
+from sb3_irp.world import advance, goal_from_action, plan, reward
+from sb3_irp.world.layout import WorldSpec
+
+
+def predicted_first_step(
+    samples: WorldReplayBufferSamples, actions: th.Tensor, spec: WorldSpec
+) -> tuple[th.Tensor, th.Tensor]:
+    """``(r_0, done)``, each ``[B, 1]``: the world model's reward of ``actions [B, 4]`` over the first ``dt``
+    from the stored worlds of ``samples`` (others at their step-1 predictions), and whether that step
+    ends the episode (a collision or leaving the road)."""
+    ego = samples.ego
+    goal = goal_from_action(actions.to(ego.dtype), ego, samples.road, spec)
+    ego1 = advance(ego, plan(ego, goal), th.tensor(spec.dt, dtype=ego.dtype))
+    r, collided, offroad = reward(ego, ego1, samples.others[:, :, 1], samples.mask, samples.road, spec)
+    return r[:, None].to(samples.rewards.dtype), (collided | offroad)[:, None].to(samples.dones.dtype)
+
+
+def with_counterfactual_actions(
+    samples: WorldReplayBufferSamples, m: int, spec: WorldSpec, generator: th.Generator | None = None
+) -> WorldReplayBufferSamples:
+    """``samples`` followed by ``m`` copies of each transition's world with actions drawn uniformly in
+    ``[-1, 1]^4`` and the first reward and termination of :func:`predicted_first_step`: ``(1 + m) B`` rows,
+    the stored ones first (unchanged)."""
+    if m < 1:
+        return samples
+    b = samples.actions.shape[0]
+    rep = lambda x: x.repeat(m, *([1] * (x.dim() - 1)))  # noqa: E731  [m * B, ...], copy-major
+    actions = th.rand((m * b, samples.actions.shape[1]), generator=generator, device=samples.actions.device)
+    actions = (2.0 * actions - 1.0).to(samples.actions.dtype)
+    extra = WorldReplayBufferSamples(
+        rep(samples.observations),
+        actions,
+        rep(samples.next_observations),
+        rep(samples.dones),
+        rep(samples.rewards),
+        None if samples.discounts is None else rep(samples.discounts),
+        rep(samples.ego),
+        rep(samples.others),
+        rep(samples.mask),
+        rep(samples.road),
+    )
+    r0, done = predicted_first_step(extra, actions, spec)
+    extra = extra._replace(rewards=r0, dones=done)
+    return WorldReplayBufferSamples(*(None if a is None else th.cat([a, x], dim=0) for a, x in zip(samples, extra)))
