@@ -71,7 +71,18 @@ from envs.config import _err, irp_default_config, validate_config
 from envs.rendering import IRPViewer
 from envs.vehicles import LANE_WIDTH, EgoVehicle, RandomLaneChangeVehicle, StraightRoad
 from sb3_irp.outcomes import episode_outcome
-from sb3_irp.world import advance, evaluate, goal_from_action, inflate_ego, inflate_others, observe, plan, reward
+from sb3_irp.world import (
+    advance,
+    at_rest,
+    evaluate,
+    goal_from_action,
+    inflate_ego,
+    inflate_others,
+    observe,
+    plan,
+    reward,
+    select_covariance,
+)
 from sb3_irp.world.collision import ego_box, other_boxes
 from sb3_irp.world.layout import (
     EGO_D,
@@ -172,6 +183,7 @@ class IRPEnv(AbstractEnv):
             others_acc_std_s=pred["acceleration_s"],
             others_acc_std_d=pred["acceleration_d"],
             k_sigma=c["k_sigma"],
+            static_speed=c["static_speed"],
         )
         return WorldSpec(
             dt=1.0 / c["policy_frequency"],
@@ -534,7 +546,11 @@ class IRPEnv(AbstractEnv):
         }
         if spec.inflate_observation:
             k = spec.uncertainty.k_sigma
-            out["others_inflated"] = other_boxes(inflate_others(others, others_cov[steps], k)) + shift
+            cov = others_cov[steps][None]  # [1, M, 4, 4]; participants at rest: [n, M, 4, 4]
+            if spec.uncertainty.static_speed > 0.0:
+                rest = at_rest(others[:, :1], spec.uncertainty.static_speed)
+                cov = select_covariance(rest, cov, spec.static_covariances()[steps][None])
+            out["others_inflated"] = other_boxes(inflate_others(others, cov, k)) + shift
             out["ego_inflated"] = ego_box(inflate_ego(ego_states, ego_cov[steps[: len(ego_states)]], k)) + shift
         text = f"t {self.time:4.1f} s   v {self.vehicle.speed * 3.6:5.1f} km/h"
         if self._episode_steps > 0:

@@ -329,6 +329,12 @@ KEYS: tuple[Key, ...] = (
     # --- uncertainty
     _flag("uncertainty", False, "observations carry Minkowski-inflated sizes (IRP+UP)"),
     _num("k_sigma", 2.0, "inflation in standard deviations"),
+    _num(
+        "static_speed",
+        0.0,
+        "participants perceived slower than this are parked: their covariance has no process noise (0: one model for all)",
+        "m/s",
+    ),
     _group(
         "localization_noise",
         "ego localization noise stds",

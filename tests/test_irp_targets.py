@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from sb3_irp.common.envs import random_worlds
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
 from sb3_irp.irp.targets import TargetBuilder
 from sb3_irp.world import advance, goal_from_action, inflate_size, inflate_world, plan, reward
-from sb3_irp.world.layout import WorldSpec, process_noise, transition_matrix
+from sb3_irp.world.layout import OTH_V_D, OTH_V_S, UncertaintyModel, WorldSpec, process_noise, transition_matrix
 
 th.set_num_threads(1)
 GAMMA = 0.97
@@ -105,14 +106,20 @@ def reference_target(
     if samples.dones[i, 0] > 0.5:
         return r0
     ego_cov, others_cov = spec.covariances()
+    static_cov = spec.static_covariances()
     k_sigma = spec.uncertainty.k_sigma
     dt = spec.dt
+    # participants at rest at t (UncertaintyModel.static_speed) take the covariances without process noise
+    rest = [math.hypot(o[0, OTH_V_S], o[0, OTH_V_D]) < spec.uncertainty.static_speed for o in others]
 
     def seen(ego, k):
         """World at predicted step k as the agent and g see it (inflated under UP)."""
         oth = others[:, k]
         if uncertainty:
-            return inflate_world(ego, oth, ego_cov[k], others_cov[k], k_sigma)
+            e_seen, _ = inflate_world(ego, oth, ego_cov[k], others_cov[k], k_sigma)
+            o_seen = [inflate_world(ego, oth[j : j + 1], ego_cov[k], (static_cov if rest[j] else others_cov)[k], k_sigma)[1]
+                      for j in range(len(oth))]  # fmt: skip
+            return e_seen, np.concatenate(o_seen, axis=0)
         return ego, oth
 
     def f(ego, oth):
@@ -205,6 +212,29 @@ def test_batched_targets_match_reference(prediction, uncertainty, h, c):
     if h >= 20:
         # the batch exercises both branches of the termination mask
         assert 0 < int(out.ended_collision.sum()) < int(out.valid.sum())
+
+
+@pytest.mark.parametrize("prediction,h", [("irp", 30), ("rp", 20)])
+def test_class_aware_uncertainty_targets_match_reference(prediction, h):
+    """``static_speed = 4`` m/s marks about a third of the random participants as parked: their boxes grow
+    with the covariances without process noise, the others' with the shared model, as in the per-participant
+    reference; the targets differ from the shared model's (the classes matter in this batch)."""
+    spec = WorldSpec(max_others=3, world_slots=6, sensor_range=25.0, inflate_observation=True,
+                     uncertainty=UncertaintyModel(static_speed=4.0))  # fmt: skip
+    shared = WorldSpec(max_others=3, world_slots=6, sensor_range=25.0, inflate_observation=True)
+    actor, critic = make_nets(spec)
+    samples = make_samples(spec, 48, seed=3)
+    speed = th.hypot(samples.others[:, :, 0, OTH_V_S], samples.others[:, :, 0, OTH_V_D])
+    present = samples.mask > 0.5
+    assert 0 < int((present & (speed < 4.0)).sum()) < int(present.sum())
+    with th.no_grad():
+        out = TargetBuilder(spec, GAMMA, prediction, True, h, dtype=th.float64)(samples, actor, critic)
+        base = TargetBuilder(shared, GAMMA, prediction, True, h, dtype=th.float64)(samples, actor, critic)
+    ref = [reference_target(samples, i, actor, critic, spec, GAMMA, prediction, True, h) for i in range(48)]
+    np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(ref), rtol=1e-5, atol=1e-5)
+    assert float((out.target - base.target).abs().max()) > 1e-3
+    # fewer predicted collisions with the parked cars' smaller boxes, never more
+    assert int(out.ended_collision.sum()) <= int(base.ended_collision.sum())
 
 
 @pytest.mark.parametrize("prediction", ["rp", "irp"])
@@ -306,6 +336,7 @@ def test_covariances_equal_filterpy_predict():
     for cov, pos, vel, acc_s, acc_d in (
         (ego_cov, u.ego_pos_std, u.ego_vel_std, u.ego_acc_std_s, u.ego_acc_std_d),
         (others_cov, u.others_pos_std, u.others_vel_std, u.others_acc_std_s, u.others_acc_std_d),
+        (spec.static_covariances(), u.others_pos_std, u.others_vel_std, 0.0, 0.0),  # participants at rest
     ):
         kf = KalmanFilter(dim_x=4, dim_z=2)
         kf.F = transition_matrix(spec.dt)

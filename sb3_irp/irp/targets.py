@@ -32,7 +32,8 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
   ``value_min`` (the smallest return, finite with the reward's ``penalty_floor``) clips it from below
   in the same way: ``clamp(Q', value_min, value_max)``.
 * UP: ego and others at step ``k`` are Minkowski-inflated with the propagated covariances
-  ``Sigma_k`` (``WorldSpec.covariances()[.][k]``) both in the observation ``o_k`` fed to the
+  ``Sigma_k`` (``WorldSpec.covariances()[.][k]``; for participants at rest at ``t`` with
+  ``UncertaintyModel.static_speed > 0``, ``WorldSpec.static_covariances()[k]``) both in the observation ``o_k`` fed to the
   networks and in the collision check of ``g``. All ``N`` participants are inflated once (prologue)
   and ``observe`` takes their sizes as given (the inflation does not move the centres it sorts by).
 
@@ -52,7 +53,17 @@ import numpy as np
 import torch as th
 
 from sb3_irp.irp.compiled import CompiledOrEager, SeenSignatures
-from sb3_irp.world import advance, goal_from_action, inflate_ego, inflate_others, observe, plan, reward
+from sb3_irp.world import (
+    advance,
+    at_rest,
+    goal_from_action,
+    inflate_ego,
+    inflate_others,
+    observe,
+    plan,
+    reward,
+    select_covariance,
+)
 from sb3_irp.world.layout import WorldSpec
 from sb3_irp.world.planner import Plan
 
@@ -190,6 +201,9 @@ class TargetBuilder:
         # only the (s, d) block enters the inflation; [H'+1, 2, 2]
         self.ego_cov = th.as_tensor(ego_cov[: h + 1, :2, :2], dtype=dtype, device=self.device)
         self.others_cov = th.as_tensor(others_cov[: h + 1, :2, :2], dtype=dtype, device=self.device)
+        self.static_speed = float(spec.uncertainty.static_speed)
+        static_cov = spec.static_covariances()
+        self.others_static_cov = th.as_tensor(static_cov[: h + 1, :2, :2], dtype=dtype, device=self.device)
         self.k_sigma = float(spec.uncertainty.k_sigma)
         # gamma^k for the predicted rewards k = 1 .. H'-1, and gamma^{H'} for the bootstrap
         self.discounts = th.as_tensor(self.gamma ** np.arange(1, h), dtype=dtype, device=self.device)
@@ -226,7 +240,11 @@ class TargetBuilder:
         spec, h, dt = self.spec, self.horizon_steps, self.spec.dt
         others = others[:, :, : h + 1].transpose(1, 2)  # [B, H'+1, N, 7]: all world participants
         if self.uncertainty:
-            others = self._inflate_others(others, self.others_cov[:, None])
+            cov = self.others_cov[:, None]  # [H'+1, 1, 2, 2]
+            if self.static_speed > 0.0:  # participants at rest at t: no process noise, [B, H'+1, N, 2, 2]
+                rest = at_rest(others[:, :1], self.static_speed)  # [B, 1, N]
+                cov = select_covariance(rest, cov, self.others_static_cov[:, None])
+            others = self._inflate_others(others, cov)
         plan0 = plan(ego0, goal_from_action(action0, ego0, road, spec))
         if self.prediction == "rp":
             taus = dt * th.arange(1, h + 1, dtype=ego0.dtype, device=ego0.device)

@@ -51,7 +51,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from sb3_irp.policies.common import ReferencePolicy, World, action_of, goal_of, lane_centres
-from sb3_irp.world import Plan, advance, inflate_ego, inflate_others, plan, reward
+from sb3_irp.world import Plan, advance, at_rest, inflate_ego, inflate_others, plan, reward, select_covariance
 from sb3_irp.world._xp import replace_fields
 from sb3_irp.world.layout import (
     EGO_D,
@@ -124,7 +124,7 @@ class LatticePolicy(ReferencePolicy):
         if return_time < 0:
             raise ValueError(f"return_time must be >= 0 s, got {return_time}")
         self.return_time = float(return_time)
-        self._cov_cache: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._cov_cache: tuple[int, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._goal: np.ndarray | None = None  # the absolute goal of the last decision
 
     def describe(self) -> dict[str, Any]:
@@ -169,12 +169,14 @@ class LatticePolicy(ReferencePolicy):
         return np.clip(out.reshape(-1, 4), -1.0, 1.0).astype(np.float32)
 
     # ------------------------------------------------------------------ scoring
-    def _covariances(self, spec: WorldSpec) -> tuple[np.ndarray, np.ndarray]:
-        """``(s, d)`` blocks ``[H+1, 2, 2]`` of the propagated ego and others covariances (cached per spec)."""
+    def _covariances(self, spec: WorldSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(s, d)`` blocks ``[H+1, 2, 2]`` of the propagated ego, others and others-at-rest covariances
+        (cached per spec)."""
         if self._cov_cache is None or self._cov_cache[0] != id(spec):
             ego_cov, others_cov = spec.covariances()
-            self._cov_cache = (id(spec), ego_cov[:, :2, :2].astype(np.float32), others_cov[:, :2, :2].astype(np.float32))
-        return self._cov_cache[1], self._cov_cache[2]
+            blocks = (ego_cov, others_cov, spec.static_covariances())
+            self._cov_cache = (id(spec), *(c[:, :2, :2].astype(np.float32) for c in blocks))
+        return self._cov_cache[1], self._cov_cache[2], self._cov_cache[3]
 
     def rollout(self, world: World, spec: WorldSpec, actions: np.ndarray) -> np.ndarray:
         """``[N, H+1, 9]``: the ego along the plan of each action ``[N, 4]`` (not inflated), from the world's ego."""
@@ -207,9 +209,13 @@ class LatticePolicy(ReferencePolicy):
             others = others[None]
         seen = egos
         if spec.inflate_observation:
-            ego_cov, others_cov = self._covariances(spec)
+            ego_cov, others_cov, static_cov = self._covariances(spec)
             seen = inflate_ego(egos, ego_cov[: h + 1], spec.uncertainty.k_sigma)
-            others = inflate_others(others, others_cov[None, : h + 1, None], spec.uncertainty.k_sigma)
+            cov = others_cov[None, : h + 1, None]  # [1, H+1, 1, 2, 2]
+            if spec.uncertainty.static_speed > 0.0:  # [1, H+1, K, 2, 2]
+                rest = at_rest(world["others"][None, None, :, 0], spec.uncertainty.static_speed)
+                cov = select_covariance(rest, cov, static_cov[None, : h + 1, None])
+            others = inflate_others(others, cov, spec.uncertainty.k_sigma)
         r, collided, offroad = reward(
             seen[:, :-1], seen[:, 1:], others[:, 1:], world["mask"][None, None], world["road"], spec
         )  # [N, H]

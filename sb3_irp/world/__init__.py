@@ -18,13 +18,22 @@ from sb3_irp.world.planner import (
     quintic_coefficients,
 )
 from sb3_irp.world.reward import is_offroad, reward
-from sb3_irp.world.uncertainty import inflate_ego, inflate_others, inflate_size, inflate_world, propagate_covariance
+from sb3_irp.world.uncertainty import (
+    at_rest,
+    inflate_ego,
+    inflate_others,
+    inflate_size,
+    inflate_world,
+    propagate_covariance,
+    select_covariance,
+)
 
 __all__ = [
     "Plan",
     "WorldSpec",
     "action_from_goal",
     "advance",
+    "at_rest",
     "boxes_overlap",
     "ego_collides",
     "evaluate",
@@ -42,4 +51,5 @@ __all__ = [
     "propagate_covariance",
     "quintic_coefficients",
     "reward",
+    "select_covariance",
 ]

@@ -136,6 +136,14 @@ class UncertaintyModel:
     noise levels; the process-noise accelerations from actuation noise and tracking error (ego) and
     from prediction error (others: unknown lane changes and IDM speed changes). Boxes are inflated
     by ``k_sigma`` standard deviations along each box axis.
+
+    ``static_speed`` (ours; ``0`` = off, the paper's single model): a participant perceived slower than
+    this (m/s, :func:`sb3_irp.world.uncertainty.at_rest`) at the prediction's start is parked. It has no
+    unknown lane or speed changes, so its process noise is zero and its covariance is the detection
+    noise carried forward by ``F`` alone (:meth:`WorldSpec.static_covariances`): the constant-velocity
+    prediction extrapolates the noisy measured velocity, ``sigma_k^2 = pos^2 + (k dt vel)^2``. Measured
+    on scenario 1 (``results/archive/uncertainty_calibration``): at 3 s the obstacles' RMS error is
+    0.65 m, this model's sigma 0.63 m, the shared model's 0.79 m (10 Hz) / 0.92 m (5 Hz).
     """
 
     ego_pos_std: float = 0.1  # m, localization
@@ -147,6 +155,7 @@ class UncertaintyModel:
     others_acc_std_s: float = 0.5  # m/s^2, prediction error (speed changes)
     others_acc_std_d: float = 0.5  # m/s^2, prediction error (unpredicted lane changes)
     k_sigma: float = 2.0
+    static_speed: float = 0.0  # m/s; participants perceived slower are parked (no process noise); 0: off
 
 
 def transition_matrix(dt: float) -> np.ndarray:
@@ -215,20 +224,26 @@ class WorldSpec:
         same for every transition: it is computed once here (float64) and indexed by step.
         """
         u = self.uncertainty
+        return (
+            self._propagated(u.ego_pos_std, u.ego_vel_std, u.ego_acc_std_s, u.ego_acc_std_d),
+            self._propagated(u.others_pos_std, u.others_vel_std, u.others_acc_std_s, u.others_acc_std_d),
+        )
+
+    def static_covariances(self) -> np.ndarray:
+        """``[H+1, 4, 4]``: the others' covariances without process noise, for participants at rest
+        (``UncertaintyModel.static_speed``)."""
+        u = self.uncertainty
+        return self._propagated(u.others_pos_std, u.others_vel_std, 0.0, 0.0)
+
+    def _propagated(self, pos: float, vel: float, acc_s: float, acc_d: float) -> np.ndarray:
         f = transition_matrix(self.dt)
-        out = []
-        for pos, vel, acc_s, acc_d in (
-            (u.ego_pos_std, u.ego_vel_std, u.ego_acc_std_s, u.ego_acc_std_d),
-            (u.others_pos_std, u.others_vel_std, u.others_acc_std_s, u.others_acc_std_d),
-        ):
-            q = process_noise(self.dt, acc_s, acc_d)
-            sigma = np.diag([pos**2, pos**2, vel**2, vel**2])
-            covs = [sigma]
-            for _ in range(self.prediction_steps):
-                sigma = f @ sigma @ f.T + q
-                covs.append(sigma)
-            out.append(np.stack(covs))
-        return out[0], out[1]
+        q = process_noise(self.dt, acc_s, acc_d)
+        sigma = np.diag([pos**2, pos**2, vel**2, vel**2])
+        covs = [sigma]
+        for _ in range(self.prediction_steps):
+            sigma = f @ sigma @ f.T + q
+            covs.append(sigma)
+        return np.stack(covs)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

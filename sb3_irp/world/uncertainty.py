@@ -8,6 +8,10 @@ The Minkowski sum of a box (axes ``u``, ``n``) and the confidence ellipse
 ``{x : x^T P^{-1} x <= k^2}`` (``P`` the ``(s, d)`` block of ``Sigma``) is contained in the box whose
 half-extents grow by the ellipse's support ``k sqrt(u^T P u)`` along ``u`` and ``k sqrt(n^T P n)``
 along ``n``; this is the tightest enclosing box with the vehicle's axes.
+
+Participants at rest (``UncertaintyModel.static_speed > 0``) take the covariances without process noise
+(:meth:`WorldSpec.static_covariances`): each caller marks them with :func:`at_rest` and picks per
+participant with :func:`select_covariance`.
 """
 
 from __future__ import annotations
@@ -19,6 +23,8 @@ from sb3_irp.world.layout import (
     EGO_WIDTH,
     OTH_HEADING,
     OTH_LENGTH,
+    OTH_V_D,
+    OTH_V_S,
     OTH_WIDTH,
 )
 
@@ -30,6 +36,21 @@ def propagate_covariance(sigma0: Array, F: Array, Q: Array, steps: int) -> Array
     for _ in range(steps):
         out.append(F @ out[-1] @ xp.matrix_transpose(F) + Q)
     return xp.stack(out, axis=0)
+
+
+def at_rest(others: Array, static_speed: float) -> Array:
+    """Boolean ``[...]``: participants ``[..., 7]`` perceived slower than ``static_speed`` m/s (never when
+    ``static_speed <= 0``)."""
+    xp = namespace(others)
+    speed = xp.sqrt(others[..., OTH_V_S] ** 2 + others[..., OTH_V_D] ** 2)
+    return speed < static_speed
+
+
+def select_covariance(rest: Array, moving: Array, static: Array) -> Array:
+    """``static`` where ``rest`` else ``moving``: ``rest [...]`` broadcasts against the leading dims of the
+    covariances ``[..., n, n]``."""
+    xp = namespace(moving, static)
+    return xp.where(rest[..., None, None], static, moving)
 
 
 def inflate_size(length: Array, width: Array, heading: Array, cov: Array, k_sigma: float) -> tuple[Array, Array]:
