@@ -19,7 +19,7 @@ envs = pytest.importorskip("envs")
 from sb3_irp import IRP  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-RESEARCH = ("action_gap.py", "target_sweep.py", "prediction_error.py", "calibrate_uncertainty.py")
+RESEARCH = ("action_gap.py", "target_sweep.py", "prediction_error.py", "calibrate_uncertainty.py", "standing.py")
 EXACT = {
     "perfect_tracking": True,
     "localization_noise": {"position": 0.0, "heading": 0.0, "velocity": 0.0},
@@ -192,6 +192,43 @@ def test_target_sweep_matches_a_per_sample_reference():
     assert any(out[name]["target_spread"] > 1e-3 for name in module.DIMS)  # the first reward does depend on a
     # the swapped critic's constant moves every target by gamma * (7 - 3), beyond what the anchor can
     assert swapped["T"]["target_mean"] - out["T"]["target_mean"] == pytest.approx(model.gamma * 4.0, abs=0.5)
+
+
+def test_standing_goal_plane_and_its_verdicts():
+    """research/standing.py: the goal plane runs through the policy's own action (its value equals the
+    critic's at pi(s)), its corners are the ends of the lateral goal range; ``summarize`` sorts hand-made
+    planes into the three explanations."""
+    from sb3_irp.irp.targets import min_q
+    from sb3_irp.world import goal_range_d
+
+    module = load_script("standing.py")
+    model = IRP("MlpPolicy", exact_env(), prediction="rp", horizon=0.5, learning_starts=10, buffer_size=100)
+    model.compile_targets = False
+    model._build_targets()
+    obs, world = load_script("action_gap.py").visited_worlds(model, "irp-obstacles-v0", EXACT, 4, 0.3, 0)
+    plane = module.goal_plane(model, obs, world, 5)
+    assert plane["q"].shape == plane["y"].shape == (4, 5, 5)
+    with th.no_grad():
+        o = th.as_tensor(obs)
+        q_pi = min_q(model.critic, o, model.actor(o)).squeeze(-1)
+    np.testing.assert_allclose(plane["q_pi"].numpy(), q_pi.numpy(), rtol=1e-5, atol=1e-5)
+    lo, hi = goal_range_d(th.as_tensor(world["ego"]), th.as_tensor(world["road"]), model.world_spec)
+    np.testing.assert_allclose(plane["d"][:, 0, 0].numpy(), lo.numpy(), atol=1e-5)
+    np.testing.assert_allclose(plane["d"][:, -1, -1].numpy(), hi.numpy(), atol=1e-5)
+
+    # hand-made planes over d in {-4, 0, 4}: the policy at d = 0 with value 0
+    d = th.tensor([-4.0, 0.0, 4.0])[None, :, None].expand(2, 3, 3)
+    peak = th.zeros(2, 3, 3)
+    peak[:, 0, 2] = 2.0  # the best action passes on the left, 2 above the policy
+    flat = th.zeros(2, 3, 3)
+    zero = th.zeros(2)
+    base = {"d": d, "d_pi": zero, "q_pi": zero, "y_pi": zero}
+    assert module.summarize({**base, "q": peak, "y": peak}, 0.5)["share_actor_stuck"] == 1.0
+    behind = module.summarize({**base, "q": flat, "y": peak}, 0.5)
+    assert behind["share_critic_behind_target"] == 1.0 and behind["share_actor_stuck"] == 0.0
+    assert behind["y"]["abs_d_target_of_best_mean"] == 4.0
+    assert module.summarize({**base, "q": flat, "y": flat}, 0.5)["share_target_prefers_standing"] == 1.0
+    assert module.summarize({**base, "q": flat, "y": peak}, 2.5)["share_target_prefers_standing"] == 1.0  # margin
 
 
 def test_target_sweep_line_statistics():
