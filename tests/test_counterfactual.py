@@ -117,5 +117,6 @@ def test_irp_fits_the_critic_on_stored_and_counterfactual_rows():
         seen.append(max(sizes))
     assert seen == [16, 48]
     for bad in (-1, 1.5, True):
-        with pytest.raises(InputError, match="counterfactual_actions"):
-            IRP("MlpPolicy", make_vec_env(exact_env, 1), counterfactual_actions=bad)
+        for key in ("counterfactual_actions", "bootstrap_candidates"):
+            with pytest.raises(InputError, match=key):
+                IRP("MlpPolicy", make_vec_env(exact_env, 1), **{key: bad})

@@ -91,12 +91,14 @@ def reference_target(
     value_max=float("inf"),
     value_min=-float("inf"),
     orders=None,
+    candidates=None,
 ):
     """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
     with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans; the
     bootstrap value is ``max(min(Q', value_max), value_min)``). Observations of predicted step ``k`` by
     the slow reference ``f`` (sorted by distance at ``k``); ``orders``, a list, receives the participants
-    each observation fed to a network holds (slot order)."""
+    each observation fed to a network holds (slot order); ``candidates [M, 4]``: the greedy bootstrap's
+    actions, the bootstrap value is then the best of ``pi'`` and them, before the clip)."""
     ego0 = samples.ego[i].numpy()
     others = samples.others[i].numpy()  # [N, H+1, 7]
     mask = samples.mask[i].numpy()
@@ -135,7 +137,10 @@ def reference_target(
     def q(obs):
         with th.no_grad():
             o = th.as_tensor(obs, dtype=th.float64)[None]
-            return max(min(float(th.cat(critic(o, actor(o)), dim=1).min()), value_max), value_min)
+            best = float(th.cat(critic(o, actor(o)), dim=1).min())
+            for a in [] if candidates is None else candidates:
+                best = max(best, float(th.cat(critic(o, th.as_tensor(a, dtype=th.float64)[None]), dim=1).min()))
+            return max(min(best, value_max), value_min)
 
     p0 = plan(ego0, goal_from_action(a0, ego0, road, spec))
     egos = [ego0]
@@ -235,6 +240,34 @@ def test_class_aware_uncertainty_targets_match_reference(prediction, h):
     assert float((out.target - base.target).abs().max()) > 1e-3
     # fewer predicted collisions with the parked cars' smaller boxes, never more
     assert int(out.ended_collision.sum()) <= int(base.ended_collision.sum())
+
+
+@pytest.mark.parametrize("prediction", ["rp", "irp"])
+def test_greedy_bootstrap_matches_reference(prediction):
+    """``bootstrap_candidates = 3``: the bootstrap value is the best of ``pi'(o_H)`` and the three drawn
+    actions (minimum over critics each, then clipped), as the per-sample reference computes it with the
+    same candidates; it never lowers a target, and raises some."""
+    spec = WorldSpec()
+    actor, critic = make_nets(spec)
+    samples = make_samples(spec, 32, seed=4)
+    h, m = 10, 3
+    builder = TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64, bootstrap_candidates=m, value_max=30.0)
+    th.manual_seed(0)
+    drawn = builder.draw_candidates(32, th.device("cpu"))
+    assert drawn.shape == (m * 32, 4) and float(drawn.abs().max()) <= 1.0 and float(drawn.std()) > 0.4
+    builder.draw_candidates = lambda batch, device: drawn.double()
+    plain = TargetBuilder(spec, GAMMA, prediction, False, h, dtype=th.float64, value_max=30.0)
+    with th.no_grad():
+        out, base = builder(samples, actor, critic), plain(samples, actor, critic)
+    ref = [
+        reference_target(samples, i, actor, critic, spec, GAMMA, prediction, False, h, value_max=30.0,
+                         candidates=drawn[i::32].double().numpy())
+        for i in range(32)
+    ]  # fmt: skip
+    np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(ref), rtol=1e-5, atol=1e-5)
+    assert bool((out.target >= base.target - 1e-9).all()) and float((out.target - base.target).max()) > 1e-3
+    with pytest.raises(ValueError, match="bootstrap_candidates"):
+        TargetBuilder(spec, GAMMA, prediction, False, h, bootstrap_candidates=-1)
 
 
 @pytest.mark.parametrize("prediction", ["rp", "irp"])

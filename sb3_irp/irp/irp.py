@@ -66,6 +66,12 @@ def min_return(spec: WorldSpec, gamma: float) -> float | None:
     return min(w.collision, w.offroad, 0.0)
 
 
+def _check_count(name: str, value: Any) -> None:
+    """An ``int >= 0`` (not a bool), else :class:`InputError` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise InputError(f"{name} must be an int >= 0, got {value!r}")
+
+
 def _as_world_spec(spec: Any) -> WorldSpec:
     if isinstance(spec, WorldSpec):
         return spec
@@ -116,6 +122,10 @@ class IRP(DDPG):
         transition drawn uniformly in ``[-1, 1]^4``, with targets from the same world model (the first
         reward predicted instead of received; :mod:`sb3_irp.irp.counterfactual`). ``0`` (default) is the
         paper's update, at the stored actions only. Not in the paper.
+    :param bootstrap_candidates: ``M``: the bootstrap value at the horizon's end is the best of
+        ``Q'(o_H', pi'(o_H'))`` and ``Q'`` at ``M`` uniform actions (a greedy bootstrap, as in Q-learning over
+        sampled actions); ``0`` (default) is the paper's ``pi'`` alone (:class:`~sb3_irp.irp.targets.TargetBuilder`).
+        Not in the paper.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -152,6 +162,7 @@ class IRP(DDPG):
         replan_period: float | None = None,
         clip_bootstrap: bool = True,
         counterfactual_actions: int = 0,
+        bootstrap_candidates: int = 0,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -170,9 +181,8 @@ class IRP(DDPG):
             gradient_steps=gradient_steps,
         )
         check_seconds("horizon", horizon)
-        m = counterfactual_actions
-        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
-            raise InputError(f"counterfactual_actions must be an int >= 0, got {counterfactual_actions!r}")
+        _check_count("counterfactual_actions", counterfactual_actions)
+        _check_count("bootstrap_candidates", bootstrap_candidates)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
         super().__init__(
@@ -205,6 +215,7 @@ class IRP(DDPG):
         self.replan_period = replan_period
         self.clip_bootstrap = clip_bootstrap
         self.counterfactual_actions = int(counterfactual_actions)
+        self.bootstrap_candidates = int(bootstrap_candidates)
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
         #: the divergence warning of ``train()`` was given (once per model)
@@ -324,6 +335,7 @@ class IRP(DDPG):
             replan_steps=self.replan_steps,
             value_max=max_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
             value_min=min_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
+            bootstrap_candidates=self.bootstrap_candidates,
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:

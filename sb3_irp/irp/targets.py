@@ -147,6 +147,11 @@ class TargetBuilder:
         :func:`sb3_irp.irp.irp.max_return` gives the reward's bound ``r_max / (1 - gamma)``
     :param value_min: lower clip of the bootstrap value (``None``: no clip); :func:`sb3_irp.irp.irp.min_return`
         gives the reward's bound (finite with a ``penalty_floor``)
+    :param bootstrap_candidates: ``M``: the bootstrap value is the best of ``Q'(o_{H'}, pi'(o_{H'}))`` and
+        ``Q'(o_{H'}, a_j)`` for ``M`` actions ``a_j`` drawn uniformly in ``[-1, 1]^4`` per sample
+        (:meth:`draw_candidates`; each value the minimum over critics, then clipped); ``0`` (default) is the
+        paper's ``pi'`` alone. A greedy bootstrap evaluates the horizon's end by the best action the critic
+        knows rather than by what the current policy would do there (see :mod:`sb3_irp.irp.counterfactual`).
     """
 
     #: the methods compiled when ``compile=True``: each fuses ~100-300 small tensor ops into a few C++
@@ -169,6 +174,7 @@ class TargetBuilder:
         replan_steps: int = 1,
         value_max: float | None = None,
         value_min: float | None = None,
+        bootstrap_candidates: int = 0,
     ):
         if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
@@ -194,6 +200,10 @@ class TargetBuilder:
         self.value_min = None if value_min is None else float(value_min)
         if self.value_min is not None and self.value_max is not None and self.value_min > self.value_max:
             raise ValueError(f"value_min ({value_min}) must not exceed value_max ({value_max})")
+        m = bootstrap_candidates
+        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
+            raise ValueError(f"bootstrap_candidates must be an int >= 0, got {bootstrap_candidates!r}")
+        self.bootstrap_candidates = int(m)
         self.device = th.device(device)
         self.dtype = dtype
         h = self.horizon_steps
@@ -292,12 +302,24 @@ class TargetBuilder:
         seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
         return ego_next, seen, observe(seen, others_next, mask, road, self.spec)
 
-    def epilogue(self, actor, critic, obs_h, egos, others, mask, road, r0, done):
+    def draw_candidates(self, batch: int, device: th.device) -> th.Tensor | None:
+        """``[M * batch, 4]`` uniform actions in ``[-1, 1]^4`` for the greedy bootstrap (candidate-major), or
+        ``None`` with ``bootstrap_candidates = 0``."""
+        if self.bootstrap_candidates == 0:
+            return None
+        return 2.0 * th.rand((self.bootstrap_candidates * batch, 4), device=device) - 1.0
+
+    def epilogue(self, actor, critic, obs_h, egos, others, mask, road, r0, done, candidates=None):
         """Bootstrap value, predicted rewards ``R_1 .. R_{H'-1}``, termination masks, discounting, terminals."""
         h = self.horizon_steps
         net_dtype = next(actor.parameters()).dtype
         obs_h = obs_h.to(net_dtype)
-        q_h = min_q(critic, obs_h, actor(obs_h)).to(r0.dtype)
+        q_h = min_q(critic, obs_h, actor(obs_h))
+        if candidates is not None:  # the greedy bootstrap: the best of pi'(o_H) and the candidates
+            m = candidates.shape[0] // obs_h.shape[0]
+            q_c = min_q(critic, obs_h.repeat(m, 1), candidates.to(net_dtype)).reshape(m, obs_h.shape[0])
+            q_h = th.maximum(q_h, q_c.amax(dim=0))
+        q_h = q_h.to(r0.dtype)
         clipped = th.zeros_like(done)
         if self.value_max is not None:
             clipped = clipped | (q_h > self.value_max)
@@ -396,8 +418,9 @@ class TargetBuilder:
             egos, obs_h = self._irp_rollout(actor_target, ego0, *first)
         r0 = samples.rewards[:, 0].to(dtype)
         done = samples.dones[:, 0] > 0.5
+        candidates = self.draw_candidates(obs_h.shape[0], obs_h.device)
         target, predicted, bootstrap, ended_collision, ended_offroad, valid, clipped = self.epilogue(
-            actor_target, critic_target, obs_h, egos, others, mask, road, r0, done
+            actor_target, critic_target, obs_h, egos, others, mask, road, r0, done, candidates
         )
         return TargetOutput(
             target=target.to(net_dtype)[:, None],
