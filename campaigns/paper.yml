@@ -41,3 +41,6 @@ budget: {n_timesteps: 100000}
 
 # the test protocol (docs/usage.md, "Experiment protocol"): 200 episodes, episode i reset with seed 10000 + i
 evaluation: {episodes: 200, seed: 10000}
+
+# the seed-0 models of IRP+UP and Baseline 2 per scenario, for sb3_irp.evaluate, enjoy and the quickstart
+models: {methods: [irp_up, ddpg], seed: 0, folder: ../results/models}

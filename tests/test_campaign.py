@@ -29,6 +29,24 @@ ENV = "irp-obstacles-v0"
 TINY = {"learning_starts": 150, "batch_size": 16, "buffer_size": 1000, "policy_kwargs": "dict(net_arch=[16, 16])"}
 
 
+# the seed-0 ddpg models are kept (one per scenario)
+KEEP = {"methods": ["ddpg"], "seed": 0, "folder": "models"}
+
+
+def kept_models_ok(root: Path) -> None:
+    """``root/models`` holds exactly the seed-0 ddpg model, complete, and its result file points to it."""
+    from sb3_irp.campaign.worker import saved_num_timesteps
+
+    assert sorted(p.name for p in (root / "models").iterdir()) == [f"ddpg-{ENV}.zip"]
+    assert saved_num_timesteps(root / "models" / f"ddpg-{ENV}.zip") == 200
+    for path in sorted((root / "out" / "cells").glob("*/*/seed*.json")):
+        data = json.loads(path.read_text())
+        keeps = data["cell"]["method"] == "ddpg" and data["cell"]["seed"] == 0
+        assert ("model" in data) == keeps, path
+        if keeps:
+            assert (path.parent / data["model"]).resolve() == (root / "models" / f"ddpg-{ENV}.zip").resolve()
+
+
 def write_campaign(path: Path, output: str, **changes) -> Path:
     data = {
         "output": output,
@@ -57,7 +75,7 @@ def metrics_of(out: Path) -> dict[str, tuple]:
 def local_run(tmp_path_factory) -> tuple[Path, Path]:
     """The tiny campaign (2 methods x 1 scenario x 2 seeds) run uninterrupted on a local pool of 2 workers."""
     root = tmp_path_factory.mktemp("campaign")
-    yml = write_campaign(root / "tiny.yml", "out")
+    yml = write_campaign(root / "tiny.yml", "out", models=KEEP)
     assert main(["run", str(yml), "--workers", "2"]) == 0
     return yml, root / "out"
 
@@ -112,6 +130,10 @@ BAD = [
     ({"budget": {"n_timesteps": 0}}, "budget.n_timesteps: must be at least 1"),
     ({"budget": {"n_timesteps": 2.5}}, "budget.n_timesteps: must be an integer"),
     ({"evaluation": {"episodes": 0}}, "evaluation.episodes: must be at least 1"),
+    ({"models": {"methods": ["sac"], "seed": 0, "folder": "m"}}, "models.methods[0]: 'sac' is not a trained method"),
+    ({"models": {"methods": ["ddpg"], "seed": 7, "folder": "m"}}, "models.seed: 7 is not one of the campaign's seeds"),
+    ({"models": {"methods": ["ddpg"], "seed": 0}}, "models.folder: missing"),
+    ({"models": {"methods": ["ddpg"], "seed": 0, "folder": "m", "every": 1}}, "models.every: unknown key"),
 ]
 
 
@@ -159,6 +181,7 @@ def test_local_run_writes_complete_cells(local_run):
         assert len(csv) == 1 + len(data["curve"]["env_steps"])
     assert not list(out.rglob("*.tmp-*"))
     assert (out / ".gitignore").read_text().count("scratch/") == 1
+    kept_models_ok(out.parent)
     # a re-run finds everything done and starts nothing
     report_lines = subprocess_free_rerun(yml)
     assert "0 to run" in report_lines
@@ -196,9 +219,9 @@ def test_resume_corrupt_and_ray_equal_uninterrupted(local_run, tmp_path, capsys)
     """An interrupted campaign (one cell finished, one result file corrupt, two never run) resumed on a local Ray
     instance (on the local pool without ray) gives exactly the uninterrupted local run's results."""
     yml, out = local_run
-    again = write_campaign(tmp_path / "again.yml", "out")
+    again = write_campaign(tmp_path / "again.yml", "out", models=KEEP)
     cells = expand_cells(load_campaign(again))
-    kept, corrupt = cells[0], cells[1]
+    kept, corrupt = cells[1], cells[0]  # ddpg_control and ddpg at seed 0: the kept model is re-made by the resume
     result_path(tmp_path / "out", kept).parent.mkdir(parents=True)
     shutil.copy(result_path(out, kept), result_path(tmp_path / "out", kept))
     result_path(tmp_path / "out", corrupt).parent.mkdir(parents=True, exist_ok=True)
@@ -210,11 +233,14 @@ def test_resume_corrupt_and_ray_equal_uninterrupted(local_run, tmp_path, capsys)
     assert "3 to run" in text and f"corrupt: {result_path(tmp_path / 'out', corrupt)}" in text
     assert result_path(tmp_path / "out", kept).stat().st_mtime_ns == before  # a done cell is not run again
     assert metrics_of(tmp_path / "out") == metrics_of(out)
+    kept_models_ok(tmp_path)  # the re-run seed-0 ddpg cell's model came back from its (Ray) worker
     if not HAVE_RAY:
         pytest.skip("ray not installed: resumed on the local pool only (pip install -e '.[cluster]')")
 
 
-def test_ctrl_c_stops_cleanly(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_cleanly(tmp_path, sig):
+    """Ctrl-C, and SIGTERM (``kill``, a batch system's stop) alike, stop the running cell and write nothing."""
     yml = write_campaign(tmp_path / "c.yml", "out", budget={"n_timesteps": 100000})
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     # a terminal's Ctrl-C: SIGINT at its default disposition in the child (a shell's background job, such as a CI
@@ -228,7 +254,7 @@ def test_ctrl_c_stops_cleanly(tmp_path):
         if "start " in line:
             break
     time.sleep(8.0)  # the worker is importing or training
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     rest, _ = proc.communicate(timeout=60)
     text = "".join(lines) + rest
     assert proc.returncode == 130, text

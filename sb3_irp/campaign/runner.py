@@ -19,9 +19,11 @@ import datetime as _dt
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,7 +46,7 @@ from sb3_irp.campaign.cells import (
 )
 from sb3_irp.campaign.spec import Campaign
 from sb3_irp.campaign.worker import CURVE_COLUMNS
-from sb3_irp.common.io import write_text
+from sb3_irp.common.io import atomic_write, write_text
 
 #: a progress file not refreshed for this long belongs to a cell that is no longer running
 PROGRESS_STALE_S = 60.0
@@ -102,8 +104,14 @@ def write_campaign_info(campaign: Campaign, cells: list[Cell]) -> None:
 
 
 def write_result(campaign: Campaign, cell: Cell, result: dict[str, Any], commit: str) -> dict[str, Any]:
-    """The cell's curve CSV, then its result JSON (atomically); returns the JSON's content."""
+    """The kept model (if the campaign keeps this cell's), the cell's curve CSV, then its result JSON (each
+    atomically); returns the JSON's content."""
     curve = result["curve"]
+    kept = campaign.kept_model(cell.definition)
+    if kept is not None and result.get("model_zip") is not None:
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(kept) as f:
+            f.write(result["model_zip"])
     lines = [",".join(CURVE_COLUMNS)]
     lines += [",".join(repr(curve[c][i]) for c in CURVE_COLUMNS) for i in range(len(curve["env_steps"]))]
     path = result_path(campaign.output, cell)
@@ -121,6 +129,8 @@ def write_result(campaign: Campaign, cell: Cell, result: dict[str, Any], commit:
         "evaluation": result["evaluation"],
         "curve": curve,
     }
+    if kept is not None and result.get("model_zip") is not None:
+        data["model"] = os.path.relpath(kept, path.parent)
     write_text(path, json.dumps(data, indent=1))
     with contextlib.suppress(FileNotFoundError):
         failed_path(campaign.output, cell).unlink()
@@ -149,7 +159,9 @@ class LocalExecutor:
     def submit(self, cell: Cell) -> None:
         from sb3_irp.campaign.worker import pool_task
 
-        args = (cell.definition, str(scratch_dir(self.campaign.output, cell)), str(progress_path(self.campaign.output, cell)))
+        keep = self.campaign.kept_model(cell.definition) is not None
+        out = self.campaign.output
+        args = (cell.definition, str(scratch_dir(out, cell)), str(progress_path(out, cell)), keep)
         self.handles[cell.id] = (cell, self.pool.apply_async(pool_task, args))
 
     def finished(self) -> list[tuple[Cell, dict[str, Any]]]:
@@ -174,14 +186,14 @@ class LocalExecutor:
         self.pool.join()
 
 
-def ray_task(definition: dict[str, Any], board: Any, cell_id: str) -> dict[str, Any]:
+def ray_task(definition: dict[str, Any], board: Any, cell_id: str, keep_model: bool = False) -> dict[str, Any]:
     """A Ray task: :func:`~sb3_irp.campaign.worker.pool_task` in a temporary scratch folder on the node
     (removed afterwards), progress sent to the driver's ``ProgressBoard`` actor."""
     from sb3_irp.campaign.worker import CellError, run_cell
 
     scratch = tempfile.mkdtemp(prefix="sb3_irp_cell_")
     try:
-        return run_cell(definition, scratch, _RayProgress(board, cell_id))
+        return run_cell(definition, scratch, _RayProgress(board, cell_id), keep_model)
     except CellError as exc:
         return {"error": str(exc)}
     except Exception as exc:
@@ -238,7 +250,8 @@ class RayExecutor:
         self.handles: dict[Any, Cell] = {}
 
     def submit(self, cell: Cell) -> None:
-        self.handles[self.remote.remote(cell.definition, self.board, cell.id)] = cell
+        keep = self.campaign.kept_model(cell.definition) is not None
+        self.handles[self.remote.remote(cell.definition, self.board, cell.id, keep)] = cell
 
     def finished(self) -> list[tuple[Cell, dict[str, Any]]]:
         if not self.handles:
@@ -304,6 +317,18 @@ def progress_lines(done: int, total: int, running: dict[str, dict[str, Any]], et
     return lines
 
 
+def _sigterm_as_interrupt() -> Any:
+    """Make SIGTERM (``kill``, a batch system's stop) stop the run as Ctrl-C does; returns the previous
+    handler (``None`` off the main thread, where no handler can be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
+
+
 def run_campaign(
     campaign: Campaign,
     workers: int | None = None,
@@ -367,6 +392,7 @@ def run_campaign(
             total += est * (1.0 - frac)
         return total / max(1, min(workers, len(todo) + len(running)))
 
+    previous_sigterm = _sigterm_as_interrupt()
     try:
         while todo or running:
             while len(running) < workers:
@@ -422,6 +448,8 @@ def run_campaign(
     finally:
         if executor is not None:
             executor.close(cancel=False)
+        if previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, previous_sigterm)
     report.not_started = [c.id for c in todo]
     if todo:
         echo(f"[campaign] --max-hours {max_hours}: {len(todo)} cell(s) not started (they would not finish in time)")

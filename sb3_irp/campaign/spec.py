@@ -13,6 +13,8 @@ Format (YAML; paths relative to the campaign file's folder)::
     seeds: [0, 1, 2, 3, 4]             # training seeds
     budget: {n_timesteps: 200000}      # environment steps per trained cell
     evaluation: {episodes: 200, seed: 10000}   # episode i is reset with seed + i (default: the test protocol)
+    models: {methods: [irp_up, ddpg], seed: 0, folder: ../results/models}  # optional: keep these trained
+                                       # models, one <folder>/<method>-<scenario>.zip per scenario
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import yaml
 
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError
 
-TOP_KEYS = ("output", "methods", "scenarios", "seeds", "budget", "evaluation")
+TOP_KEYS = ("output", "methods", "scenarios", "seeds", "budget", "evaluation", "models")
+MODELS_KEYS = ("methods", "seed", "folder")
 METHOD_KEYS = ("algo", "policy", "params", "env_kwargs")
 BUDGET_KEYS = ("n_timesteps",)
 EVALUATION_KEYS = ("episodes", "seed")
@@ -52,6 +55,19 @@ class MethodSpec:
 
 
 @dataclass(frozen=True)
+class ModelsSpec:
+    """Which trained models the campaign keeps: those of ``methods`` at training seed ``seed``, copied to
+    ``folder/<method>-<scenario>.zip`` when their cell finishes (the rest stay in the scratch folder)."""
+
+    methods: tuple[str, ...]
+    seed: int
+    folder: Path
+
+    def path(self, method: str, env: str) -> Path:
+        return self.folder / f"{method}-{env}.zip"
+
+
+@dataclass(frozen=True)
 class Campaign:
     path: Path
     output: Path
@@ -61,9 +77,17 @@ class Campaign:
     n_timesteps: int
     eval_episodes: int
     eval_seed: int
+    models: ModelsSpec | None = None
 
     def method(self, name: str) -> MethodSpec:
         return next(m for m in self.methods if m.name == name)
+
+    def kept_model(self, definition: dict[str, Any]) -> Path | None:
+        """Where the model of the cell ``definition`` is kept, or ``None`` (not one of ``models``)."""
+        m = self.models
+        if m is None or definition.get("kind") != "train" or definition["method"] not in m.methods:
+            return None
+        return m.path(definition["method"], definition["env"]) if definition["seed"] == m.seed else None
 
 
 def _fail(path: Path, key: str, message: str) -> ZooError:
@@ -199,6 +223,8 @@ def load_campaign(path: str | Path) -> Campaign:
     episodes = _int(path, "evaluation.episodes", evaluation["episodes"], 1)
     eval_seed = _int(path, "evaluation.seed", evaluation["seed"], 0)
 
+    models = _models(path, data.get("models"), methods, seeds)
+
     return Campaign(
         path=path,
         output=(path.parent / output).resolve(),
@@ -208,4 +234,28 @@ def load_campaign(path: str | Path) -> Campaign:
         n_timesteps=n_timesteps,
         eval_episodes=episodes,
         eval_seed=eval_seed,
+        models=models,
     )
+
+
+def _models(path: Path, raw: Any, methods: tuple[MethodSpec, ...], seeds: list[int]) -> ModelsSpec | None:
+    if raw is None:
+        return None
+    raw = _check_keys(path, "models", raw, MODELS_KEYS)
+    for key in MODELS_KEYS:
+        if key not in raw:
+            raise _fail(path, f"models.{key}", "missing (required)")
+    names = raw["methods"]
+    if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
+        raise _fail(path, "models.methods", f"must be a non-empty list of method names, got {names!r}")
+    trained = {m.name for m in methods if m.trained}
+    for i, name in enumerate(names):
+        if name not in trained:
+            raise _fail(path, f"models.methods[{i}]", f"{name!r} is not a trained method of this campaign")
+    seed = _int(path, "models.seed", raw["seed"], 0)
+    if seed not in seeds:
+        raise _fail(path, "models.seed", f"{seed} is not one of the campaign's seeds {seeds}")
+    folder = raw["folder"]
+    if not isinstance(folder, str) or not folder:
+        raise _fail(path, "models.folder", f"must be a folder path, got {folder!r}")
+    return ModelsSpec(methods=tuple(names), seed=seed, folder=(path.parent / folder).resolve())

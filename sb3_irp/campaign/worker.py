@@ -157,12 +157,16 @@ def evaluate_argv(definition: dict[str, Any], output: Path, model: Path | None) 
     return argv
 
 
-def run_cell(definition: dict[str, Any], scratch: str, progress: ProgressSink | None = None) -> dict[str, Any]:
+def run_cell(
+    definition: dict[str, Any], scratch: str, progress: ProgressSink | None = None, keep_model: bool = False
+) -> dict[str, Any]:
     """Train (for a trained method) and evaluate one cell in this process; return its result.
 
     ``scratch`` is emptied first (a re-run starts from nothing). The result holds ``evaluation`` (the JSON of
     ``sb3_irp.evaluate``), ``curve`` (columns of :data:`CURVE_COLUMNS`; empty for a reference policy),
-    ``train_s``, ``evaluate_s``, ``duration_s`` (seconds, wall clock) and ``host``. Raises :class:`CellError`.
+    ``train_s``, ``evaluate_s``, ``duration_s`` (seconds, wall clock) and ``host``; with ``keep_model`` (a
+    trained cell) also ``model_zip``, the saved model's bytes, for the caller to write where the campaign
+    keeps it (a Ray node's scratch folder is removed). Raises :class:`CellError`.
     """
     import torch
 
@@ -202,10 +206,14 @@ def run_cell(definition: dict[str, Any], scratch: str, progress: ProgressSink | 
             evaluate_s = time.time() - eval_start
         evaluation = json.loads((root / "eval.json").read_text(encoding="utf-8"))
         curve = read_curve(root / "tensorboard") if model is not None else {c: [] for c in CURVE_COLUMNS}
+        model_zip = model.read_bytes() if keep_model and model is not None else None
     finally:
         reporter.stop.set()
-    return {"evaluation": evaluation, "curve": curve, "train_s": train_s, "evaluate_s": evaluate_s,
-            "duration_s": time.time() - start, "host": socket.gethostname()}  # fmt: skip
+    result = {"evaluation": evaluation, "curve": curve, "train_s": train_s, "evaluate_s": evaluate_s,
+              "duration_s": time.time() - start, "host": socket.gethostname()}  # fmt: skip
+    if model_zip is not None:
+        result["model_zip"] = model_zip
+    return result
 
 
 def pool_initializer() -> None:
@@ -220,10 +228,10 @@ def pool_initializer() -> None:
     torch.set_num_threads(1)
 
 
-def pool_task(definition: dict[str, Any], scratch: str, progress_file: str) -> dict[str, Any]:
+def pool_task(definition: dict[str, Any], scratch: str, progress_file: str, keep_model: bool = False) -> dict[str, Any]:
     """The local pool's task: :func:`run_cell` with a file progress sink; a failure comes back as ``{"error": ...}``."""
     try:
-        return run_cell(definition, scratch, FileProgress(progress_file))
+        return run_cell(definition, scratch, FileProgress(progress_file), keep_model)
     except CellError as exc:
         return {"error": str(exc)}
     except Exception as exc:  # anything else: one line, the cell is marked failed and the campaign goes on
