@@ -4,6 +4,7 @@
     python scripts/bench_update.py --net-arch 256 256 --steps 100 --rounds 5
     python scripts/bench_update.py --profile             # where the time of one IRP target goes
     python scripts/bench_update.py --replan 5            # also irp/irp_up re-planning every 5 steps
+    python scripts/bench_update.py --counterfactual 1 --candidates 16   # the IRP models with both extensions
 
 The buffer holds random but plausible worlds (``sb3_irp.common.envs.random_worlds``, K=5, H=30): the
 cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
@@ -79,6 +80,8 @@ def build(args):
                 compile_targets=not args.eager,
                 rollout_dtype="bfloat16" if name.endswith("_bf16") else "float32",
                 replan_period=int(name.split("_c")[1]) * spec.dt if "_c" in name else None,
+                counterfactual_actions=args.counterfactual,
+                bootstrap_candidates=args.candidates,
                 **kwargs,
             )
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
@@ -155,14 +158,19 @@ def main() -> None:
     parser.add_argument(
         "--replan", type=int, nargs="*", default=None, help="also time irp/irp_up with these re-planning periods (steps)"
     )
+    parser.add_argument("--counterfactual", type=int, default=0, help="IRP models: counterfactual_actions")
+    parser.add_argument("--candidates", type=int, default=0, help="IRP models: bootstrap_candidates")
     args = parser.parse_args()
+    if args.counterfactual < 0 or args.candidates < 0:
+        parser.error("--counterfactual and --candidates must be >= 0")
     th.set_num_threads(args.threads)
 
     models = build(args)
     bpt = next(m for m in models.values() if isinstance(m, IRP)).replay_buffer.bytes_per_transition()
     print(
         f"torch {th.__version__}, {th.get_num_threads()} thread(s), net_arch {args.net_arch}, "
-        f"{args.n_critics} critic(s), batch {args.batch}, horizon {args.horizon} steps"
+        f"{args.n_critics} critic(s), batch {args.batch}, horizon {args.horizon} steps, "
+        f"counterfactual_actions {args.counterfactual}, bootstrap_candidates {args.candidates}"
     )
     print(f"bytes per transition (per env): {bpt}")
     for model in models.values():  # warm-up
