@@ -56,6 +56,12 @@ irp-obstacles-v0: &defaults
   # (results/archive/investigation_log.md, section 3). The baselines bootstrap at real next states with SB3's
   # DDPG, which has no such clip. -params clip_bootstrap:False gives the paper's target
   clip_bootstrap: true
+  # counterfactual actions and the greedy bootstrap (RP's defaults, not in the paper) stay off here: with them
+  # (and replan_period 0.6) IRP+UP still stood behind the parked cars (0 % on 3 validation runs of scenario 1)
+  # and IRP passed but did not return to its lane (results/validation/period/README.md, second slice), and an
+  # IRP run costs ~50-55 min per 1e5 steps with them, over the 30-min budget
+  counterfactual_actions: 0
+  bootstrap_candidates: 0
   env_kwargs:
     config:
       # a decision every 0.2 s (the paper: 0.1 s): the same success as 10 Hz at the same driving time for
