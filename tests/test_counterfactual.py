@@ -26,7 +26,7 @@ EXACT = {
     "detection_noise": ZERO,
     "actuation_noise": {"acceleration": 0.0, "steering": 0.0},
     # the parked cars close ahead, so that random goals hit them now and then
-    "obstacle_s_range": [12.0, 45.0],
+    "obstacle_s_range": [12.0, 60.0],
 }
 
 
