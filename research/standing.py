@@ -21,7 +21,8 @@ the online critic ``Q(s, a)`` (minimum over critics) and the model's own critic 
 (``model.critic_targets``, as ``research/target_sweep.py``). Printed (and written with ``--json``):
 
 * the number of standing states and of episodes with one;
-* for ``Q`` and for ``y``: the mean of ``max_grid - value(pi(s))``, the share of states whose grid
+* for ``Q`` and for ``y``: the mean of ``max_grid - value(pi(s))`` and of ``max_grid - min_grid`` (how much
+  the goal matters at all), the share of states whose grid
   maximum lies at a *passing goal* (``|d_target| >= 2`` m, half a lane: a goal in a neighbouring lane)
   and is more than ``--margin`` above the policy's value, and the mean ``|d_target|`` of the maximum;
 * the share of states where both ``Q`` and ``y`` peak at a passing goal (explanation 1), where only
@@ -124,6 +125,7 @@ def summarize(plane: dict[str, th.Tensor], margin: float) -> dict[str, object]:
         passes[key] = (d_best.abs() >= PASSING_D) & (gain > margin)
         out[key] = {
             "value_at_pi_mean": float(plane[f"{key}_pi"].mean()),
+            "plane_range_mean": float((v.max(dim=1).values - v.min(dim=1).values).mean()),
             "grid_max_minus_pi_mean": float(gain.mean()),
             "share_best_is_pass": float(passes[key].float().mean()),
             "abs_d_target_of_best_mean": float(d_best.abs().mean()),

@@ -227,6 +227,7 @@ def test_standing_goal_plane_and_its_verdicts():
     behind = module.summarize({**base, "q": flat, "y": peak}, 0.5)
     assert behind["share_critic_behind_target"] == 1.0 and behind["share_actor_stuck"] == 0.0
     assert behind["y"]["abs_d_target_of_best_mean"] == 4.0
+    assert behind["y"]["plane_range_mean"] == 2.0 and behind["q"]["plane_range_mean"] == 0.0
     assert module.summarize({**base, "q": flat, "y": flat}, 0.5)["share_target_prefers_standing"] == 1.0
     assert module.summarize({**base, "q": flat, "y": peak}, 2.5)["share_target_prefers_standing"] == 1.0  # margin
 
