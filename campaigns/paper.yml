@@ -21,9 +21,6 @@ methods:
   # The paper's IRP and IRP+UP: the YAML already re-plans at every predicted step (replan_period unset, the
   # paper's form) but clips the bootstrap value (clip_bootstrap: true, not in the paper); these rows drop the
   # clip. (The two critics of policy_kwargs are shared by every row, baselines included.)
-  # RP's YAML also fits its critic at counterfactual actions with a greedy bootstrap (not in the paper): the
-  # paper's RP drops both and the clip
-  rp_paper: {algo: rp, params: {clip_bootstrap: false, counterfactual_actions: 0, bootstrap_candidates: 0}}
   irp_paper: {algo: irp, params: {clip_bootstrap: false}}
   irp_up_paper: {algo: irp_up, params: {clip_bootstrap: false}}
   # SB3's n-step DDPG on goals (the paper's "N-step SARSA" prior art of RP): n = the 3-s horizon in 0.2-s steps.

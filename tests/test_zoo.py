@@ -72,9 +72,8 @@ def test_zoo_configs_fair_and_complete():
                 assert (key in hp) == (algo in ("rp", "irp", "irp_up")), (algo, env, key)
             if "clip_bootstrap" in hp:
                 assert hp["clip_bootstrap"] is True and hp["horizon"] == reference["horizon"], (algo, env)
-                # the two target extensions: RP's defaults, off for IRP and IRP+UP (validation, second slice)
-                on = algo == "rp"
-                assert (hp["counterfactual_actions"], hp["bootstrap_candidates"]) == ((1, 16) if on else (0, 0)), (algo, env)
+                # the two target extensions are off by default (validation, second slice)
+                assert (hp["counterfactual_actions"], hp["bootstrap_candidates"]) == (0, 0), (algo, env)
             config = hp["env_kwargs"]["config"]
             assert config == {
                 "policy_frequency": 5,  # every method decides at the same rate, with 3-s predictions

@@ -56,10 +56,10 @@ irp-obstacles-v0: &defaults
   # (results/archive/investigation_log.md, section 3). The baselines bootstrap at real next states with SB3's
   # DDPG, which has no such clip. -params clip_bootstrap:False gives the paper's target
   clip_bootstrap: true
-  # counterfactual actions and the greedy bootstrap (RP's defaults, not in the paper) stay off here: with them
-  # (and replan_period 0.6) IRP+UP still stood behind the parked cars (0 % on 3 validation runs of scenario 1)
-  # and IRP passed but did not return to its lane (results/validation/period/README.md, second slice), and an
-  # IRP run costs ~50-55 min per 1e5 steps with them, over the 30-min budget
+  # counterfactual actions and the greedy bootstrap (not in the paper) stay off, as for RP: with them
+  # (and replan_period 0.6) IRP+UP still stood behind the parked cars (0 % on 3 validation runs of scenario 1),
+  # IRP reached 30.0 % (0 / 13 / 77 on seeds 100-102, against 20.0 % without them), and an IRP run costs
+  # ~50-55 min per 1e5 steps with them, over the 30-min budget (results/validation/period/README.md, second slice)
   counterfactual_actions: 0
   bootstrap_candidates: 0
   env_kwargs:

@@ -53,15 +53,13 @@ irp-obstacles-v0: &defaults
   # (results/archive/investigation_log.md, section 3). The baselines bootstrap at real next states with SB3's
   # DDPG, which has no such clip. -params clip_bootstrap:False gives the paper's target
   clip_bootstrap: true
-  # fit the critic also at one uniform counterfactual action per sampled transition (its target from the world
-  # model, the first reward predicted), and bootstrap with the best of pi'(o_H) and 16 uniform actions under Q'
-  # (not in the paper). RP on the validation seeds: 34.4 % -> 63.3 % mean success (43/60/0 -> 30/97/63 on seeds
-  # 100-102, scenario 1, 3e4 steps), time-outs 62 % -> 31 %; without them the car stands behind the parked cars
-  # (results/validation/period/README.md, second slice; docs/algorithm.md, "Counterfactual actions and the
-  # greedy bootstrap"). Cost: +35 % training time. -params counterfactual_actions:0 bootstrap_candidates:0 is the
-  # paper's update
-  counterfactual_actions: 1
-  bootstrap_candidates: 16
+  # counterfactual actions and the greedy bootstrap (not in the paper) stay off: on 5 validation seeds of scenario 1
+  # (3e4 steps) RP reached 38.0 % mean success with both (30 / 97 / 63 / 0 / 0) against 28.7 % without
+  # (43 / 60 / 0 / 40 / 0): better on 2 seeds, worse on 2, an interval that includes no change, for ~35 % more
+  # training time (results/validation/period/README.md, second slice). -params counterfactual_actions:1
+  # bootstrap_candidates:16 turns them on
+  counterfactual_actions: 0
+  bootstrap_candidates: 0
   env_kwargs:
     config:
       # a decision every 0.2 s (the paper: 0.1 s): the same success as 10 Hz at the same driving time for
