@@ -73,7 +73,6 @@ from envs.vehicles import LANE_WIDTH, EgoVehicle, RandomLaneChangeVehicle, Strai
 from sb3_irp.outcomes import episode_outcome
 from sb3_irp.world import (
     advance,
-    at_rest,
     evaluate,
     goal_from_action,
     inflate_ego,
@@ -239,6 +238,7 @@ class IRPEnv(AbstractEnv):
         self._sub_taus = self._dt_sim * np.arange(1, self._n_sub + 1, dtype=np.float64)
         # [H+1, 4, 4] propagated covariances (state-independent): step 0 for the observation, all for the frames
         self._ego_cov, self._others_cov = spec.covariances()
+        self._static_cov = spec.static_covariances()
         self._traffic_rng = np.random.default_rng(int(rng.integers(2**63)))
         self._noise_rng = np.random.default_rng(int(rng.integers(2**63)))
         self._ego_noise_std = perception.ego_noise_std(c["localization_noise"])
@@ -546,10 +546,9 @@ class IRPEnv(AbstractEnv):
         }
         if spec.inflate_observation:
             k = spec.uncertainty.k_sigma
-            cov = others_cov[steps][None]  # [1, M, 4, 4]; participants at rest: [n, M, 4, 4]
-            if spec.uncertainty.static_speed > 0.0:
-                rest = at_rest(others[:, :1], spec.uncertainty.static_speed)
-                cov = select_covariance(rest, cov, spec.static_covariances()[steps][None])
+            # [1, M, 4, 4]; [n, M, 4, 4] with participants at rest (no process noise)
+            cov = select_covariance(others[:, :1], others_cov[steps][None], self._static_cov[steps][None],
+                                    spec.uncertainty.static_speed)  # fmt: skip
             out["others_inflated"] = other_boxes(inflate_others(others, cov, k)) + shift
             out["ego_inflated"] = ego_box(inflate_ego(ego_states, ego_cov[steps[: len(ego_states)]], k)) + shift
         text = f"t {self.time:4.1f} s   v {self.vehicle.speed * 3.6:5.1f} km/h"

@@ -55,7 +55,6 @@ import torch as th
 from sb3_irp.irp.compiled import CompiledOrEager, SeenSignatures
 from sb3_irp.world import (
     advance,
-    at_rest,
     goal_from_action,
     inflate_ego,
     inflate_others,
@@ -250,10 +249,9 @@ class TargetBuilder:
         spec, h, dt = self.spec, self.horizon_steps, self.spec.dt
         others = others[:, :, : h + 1].transpose(1, 2)  # [B, H'+1, N, 7]: all world participants
         if self.uncertainty:
-            cov = self.others_cov[:, None]  # [H'+1, 1, 2, 2]
-            if self.static_speed > 0.0:  # participants at rest at t: no process noise, [B, H'+1, N, 2, 2]
-                rest = at_rest(others[:, :1], self.static_speed)  # [B, 1, N]
-                cov = select_covariance(rest, cov, self.others_static_cov[:, None])
+            # [H'+1, 1, 2, 2]; [B, H'+1, N, 2, 2] with participants at rest at t (no process noise)
+            static_cov = self.others_static_cov[:, None]
+            cov = select_covariance(others[:, :1], self.others_cov[:, None], static_cov, self.static_speed)
             others = self._inflate_others(others, cov)
         plan0 = plan(ego0, goal_from_action(action0, ego0, road, spec))
         if self.prediction == "rp":

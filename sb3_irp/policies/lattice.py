@@ -51,7 +51,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from sb3_irp.policies.common import ReferencePolicy, World, action_of, goal_of, lane_centres
-from sb3_irp.world import Plan, advance, at_rest, inflate_ego, inflate_others, plan, reward, select_covariance
+from sb3_irp.world import Plan, advance, inflate_ego, inflate_others, plan, reward, select_covariance
 from sb3_irp.world._xp import replace_fields
 from sb3_irp.world.layout import (
     EGO_D,
@@ -211,10 +211,9 @@ class LatticePolicy(ReferencePolicy):
         if spec.inflate_observation:
             ego_cov, others_cov, static_cov = self._covariances(spec)
             seen = inflate_ego(egos, ego_cov[: h + 1], spec.uncertainty.k_sigma)
-            cov = others_cov[None, : h + 1, None]  # [1, H+1, 1, 2, 2]
-            if spec.uncertainty.static_speed > 0.0:  # [1, H+1, K, 2, 2]
-                rest = at_rest(world["others"][None, None, :, 0], spec.uncertainty.static_speed)
-                cov = select_covariance(rest, cov, static_cov[None, : h + 1, None])
+            # [1, H+1, 1, 2, 2]; [1, H+1, K, 2, 2] with participants at rest (no process noise)
+            cov = select_covariance(world["others"][None, None, :, 0], others_cov[None, : h + 1, None],
+                                    static_cov[None, : h + 1, None], spec.uncertainty.static_speed)  # fmt: skip
             others = inflate_others(others, cov, spec.uncertainty.k_sigma)
         r, collided, offroad = reward(
             seen[:, :-1], seen[:, 1:], others[:, 1:], world["mask"][None, None], world["road"], spec

@@ -10,8 +10,7 @@ half-extents grow by the ellipse's support ``k sqrt(u^T P u)`` along ``u`` and `
 along ``n``; this is the tightest enclosing box with the vehicle's axes.
 
 Participants at rest (``UncertaintyModel.static_speed > 0``) take the covariances without process noise
-(:meth:`WorldSpec.static_covariances`): each caller marks them with :func:`at_rest` and picks per
-participant with :func:`select_covariance`.
+(:meth:`WorldSpec.static_covariances`): :func:`select_covariance` picks per participant.
 """
 
 from __future__ import annotations
@@ -46,11 +45,14 @@ def at_rest(others: Array, static_speed: float) -> Array:
     return speed < static_speed
 
 
-def select_covariance(rest: Array, moving: Array, static: Array) -> Array:
-    """``static`` where ``rest`` else ``moving``: ``rest [...]`` broadcasts against the leading dims of the
-    covariances ``[..., n, n]``."""
+def select_covariance(start: Array, moving: Array, static: Array, static_speed: float) -> Array:
+    """Per participant, ``static`` where it is :func:`at_rest` at the prediction's start ``start [..., 7]``,
+    else ``moving``: the leading dims of ``start`` broadcast against those of the covariances ``[..., n, n]``.
+    ``static_speed <= 0`` (one model for all, the paper's) returns ``moving`` as it is."""
+    if static_speed <= 0.0:
+        return moving
     xp = namespace(moving, static)
-    return xp.where(rest[..., None, None], static, moving)
+    return xp.where(at_rest(start, static_speed)[..., None, None], static, moving)
 
 
 def inflate_size(length: Array, width: Array, heading: Array, cov: Array, k_sigma: float) -> tuple[Array, Array]:
