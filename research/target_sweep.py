@@ -50,9 +50,7 @@ DIMS = ("T", "d", "s", "v")
 
 def first_reward(ego, action, others, mask, road, spec) -> th.Tensor:
     """``R_{t, delta}`` the world model predicts for ``action`` (``[B, 1]``): one ``dt`` along its plan."""
-    zeros = th.zeros(len(ego), 1)
-    world = WorldReplayBufferSamples(None, action, None, zeros, zeros, None, ego, others, mask, road)
-    return predicted_first_step(world, action, spec)[0]
+    return predicted_first_step(ego, others, mask, road, action, spec)[0][:, None]
 
 
 def line_stats(y: th.Tensor, q: th.Tensor, ends: th.Tensor, values: th.Tensor, anchor: th.Tensor) -> dict:

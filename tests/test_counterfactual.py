@@ -63,9 +63,9 @@ def test_predicted_first_step_is_what_the_env_paid():
     """Under exact tracking and perception, the world model's first step of the *taken* action reproduces the
     env's reward and its termination, collisions included: the counterfactual rows get the env's step."""
     samples, spec = transitions(6, 60)
-    r0, done = predicted_first_step(samples, samples.actions, spec)
-    np.testing.assert_allclose(r0.numpy(), samples.rewards.numpy(), atol=1e-3)
-    np.testing.assert_array_equal(done.numpy(), samples.dones.numpy())
+    r0, done = predicted_first_step(samples.ego, samples.others, samples.mask, samples.road, samples.actions, spec)
+    np.testing.assert_allclose(r0.numpy(), samples.rewards[:, 0].numpy(), atol=1e-3)
+    np.testing.assert_array_equal(done.float().numpy(), samples.dones[:, 0].numpy())
     assert samples.dones.sum() >= 1  # the termination branch is covered
 
 
@@ -88,10 +88,10 @@ def test_counterfactual_rows_are_stored_worlds_at_new_actions():
             row = (1 + j) * b + i
             for key in ("ego", "others", "mask", "road", "observations"):
                 assert th.equal(getattr(out, key)[row], getattr(samples, key)[i])
-            one = WorldReplayBufferSamples(*(None if x is None else x[i : i + 1] for x in samples))
-            r0, done = predicted_first_step(one, out.actions[row : row + 1], spec)
-            assert float(out.rewards[row, 0]) == pytest.approx(float(r0[0, 0]), abs=1e-6)
-            assert float(out.dones[row, 0]) == float(done[0, 0])
+            world = (x[i : i + 1] for x in (samples.ego, samples.others, samples.mask, samples.road))
+            r0, done = predicted_first_step(*world, out.actions[row : row + 1], spec)
+            assert float(out.rewards[row, 0]) == pytest.approx(float(r0[0]), abs=1e-6)
+            assert float(out.dones[row, 0]) == float(done[0])
     assert with_counterfactual_actions(samples, 0, spec) is samples
 
 

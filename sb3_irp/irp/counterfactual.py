@@ -27,21 +27,18 @@ from sb3_irp.world.layout import WorldSpec
 
 
 def predicted_first_step(
-    samples: WorldReplayBufferSamples, actions: th.Tensor, spec: WorldSpec
+    ego: th.Tensor, others: th.Tensor, mask: th.Tensor, road: th.Tensor, actions: th.Tensor, spec: WorldSpec
 ) -> tuple[th.Tensor, th.Tensor]:
-    """``(r_0, done)``, each ``[B, 1]``: the world model's reward of ``actions [B, 4]`` over the first ``dt``
-    from the stored worlds of ``samples`` (others at their step-1 predictions), and whether that step
-    ends the episode (a collision or leaving the road)."""
-    ego = samples.ego
-    goal = goal_from_action(actions.to(ego.dtype), ego, samples.road, spec)
+    """``(r_0, done)``, each ``[B]``: the world model's reward of ``actions [B, 4]`` over the first ``dt`` from
+    the stored worlds (``ego [B, 9]``, ``others [B, N, H+1, 7]`` at their step-1 predictions, ``mask``,
+    ``road``), and whether that step ends the episode (bool: a collision or leaving the road)."""
+    goal = goal_from_action(actions.to(ego.dtype), ego, road, spec)
     ego1 = advance(ego, plan(ego, goal), th.tensor(spec.dt, dtype=ego.dtype))
-    r, collided, offroad = reward(ego, ego1, samples.others[:, :, 1], samples.mask, samples.road, spec)
-    return r[:, None].to(samples.rewards.dtype), (collided | offroad)[:, None].to(samples.dones.dtype)
+    r, collided, offroad = reward(ego, ego1, others[:, :, 1], mask, road, spec)
+    return r, collided | offroad
 
 
-def with_counterfactual_actions(
-    samples: WorldReplayBufferSamples, m: int, spec: WorldSpec, generator: th.Generator | None = None
-) -> WorldReplayBufferSamples:
+def with_counterfactual_actions(samples: WorldReplayBufferSamples, m: int, spec: WorldSpec) -> WorldReplayBufferSamples:
     """``samples`` followed by ``m`` copies of each transition's world with actions drawn uniformly in
     ``[-1, 1]^4`` and the first reward and termination of :func:`predicted_first_step`: ``(1 + m) B`` rows,
     the stored ones first (unchanged)."""
@@ -49,20 +46,20 @@ def with_counterfactual_actions(
         return samples
     b = samples.actions.shape[0]
     rep = lambda x: x.repeat(m, *([1] * (x.dim() - 1)))  # noqa: E731  [m * B, ...], copy-major
-    actions = th.rand((m * b, samples.actions.shape[1]), generator=generator, device=samples.actions.device)
+    actions = th.rand((m * b, samples.actions.shape[1]), device=samples.actions.device)
     actions = (2.0 * actions - 1.0).to(samples.actions.dtype)
+    ego, others, mask, road = (rep(x) for x in (samples.ego, samples.others, samples.mask, samples.road))
+    r0, done = predicted_first_step(ego, others, mask, road, actions, spec)
     extra = WorldReplayBufferSamples(
         rep(samples.observations),
         actions,
         rep(samples.next_observations),
-        rep(samples.dones),
-        rep(samples.rewards),
+        done[:, None].to(samples.dones.dtype),
+        r0[:, None].to(samples.rewards.dtype),
         None if samples.discounts is None else rep(samples.discounts),
-        rep(samples.ego),
-        rep(samples.others),
-        rep(samples.mask),
-        rep(samples.road),
+        ego,
+        others,
+        mask,
+        road,
     )
-    r0, done = predicted_first_step(extra, actions, spec)
-    extra = extra._replace(rewards=r0, dones=done)
     return WorldReplayBufferSamples(*(None if a is None else th.cat([a, x], dim=0) for a, x in zip(samples, extra)))
