@@ -26,6 +26,13 @@ def check_positive_int(name: str, value: Any, minimum: int = 1) -> int:
     return int(value)
 
 
+def check_count(name: str, value: Any) -> int:
+    """A whole number ``>= 0`` (not a bool): how many of something, where none is allowed."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise InputError(f"{name} must be an int >= 0, got {value!r}")
+    return int(value)
+
+
 def check_seconds(name: str, value: Any) -> float:
     """A finite positive duration in seconds given as a number (``"3"`` or ``None`` is refused)."""
     if not is_real(value) or not math.isfinite(float(value)) or float(value) <= 0:

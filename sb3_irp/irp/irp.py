@@ -24,7 +24,7 @@ from torch.nn import functional as F
 
 from sb3_irp.common import saving
 from sb3_irp.common.errors import InputError
-from sb3_irp.common.validation import check_batch_fits, check_off_policy_args, check_seconds
+from sb3_irp.common.validation import check_batch_fits, check_count, check_off_policy_args, check_seconds
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
 from sb3_irp.irp.counterfactual import with_counterfactual_actions
 from sb3_irp.irp.targets import (
@@ -64,12 +64,6 @@ def min_return(spec: WorldSpec, gamma: float) -> float | None:
     if w.penalty_floor is None or max_return(spec, gamma) is None:
         return None
     return min(w.collision, w.offroad, 0.0)
-
-
-def _check_count(name: str, value: Any) -> None:
-    """An ``int >= 0`` (not a bool), else :class:`InputError` naming ``name``."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-        raise InputError(f"{name} must be an int >= 0, got {value!r}")
 
 
 def _as_world_spec(spec: Any) -> WorldSpec:
@@ -181,8 +175,8 @@ class IRP(DDPG):
             gradient_steps=gradient_steps,
         )
         check_seconds("horizon", horizon)
-        _check_count("counterfactual_actions", counterfactual_actions)
-        _check_count("bootstrap_candidates", bootstrap_candidates)
+        check_count("counterfactual_actions", counterfactual_actions)
+        check_count("bootstrap_candidates", bootstrap_candidates)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
         super().__init__(

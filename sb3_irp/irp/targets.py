@@ -52,6 +52,7 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 
+from sb3_irp.common.validation import check_count
 from sb3_irp.irp.compiled import CompiledOrEager, SeenSignatures
 from sb3_irp.world import (
     advance,
@@ -199,10 +200,7 @@ class TargetBuilder:
         self.value_min = None if value_min is None else float(value_min)
         if self.value_min is not None and self.value_max is not None and self.value_min > self.value_max:
             raise ValueError(f"value_min ({value_min}) must not exceed value_max ({value_max})")
-        m = bootstrap_candidates
-        if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0:
-            raise ValueError(f"bootstrap_candidates must be an int >= 0, got {bootstrap_candidates!r}")
-        self.bootstrap_candidates = int(m)
+        self.bootstrap_candidates = check_count("bootstrap_candidates", bootstrap_candidates)
         self.device = th.device(device)
         self.dtype = dtype
         h = self.horizon_steps
