@@ -19,7 +19,14 @@ envs = pytest.importorskip("envs")
 from sb3_irp import IRP  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-RESEARCH = ("action_gap.py", "target_sweep.py", "prediction_error.py", "calibrate_uncertainty.py", "standing.py")
+RESEARCH = (
+    "action_gap.py",
+    "target_sweep.py",
+    "prediction_error.py",
+    "calibrate_uncertainty.py",
+    "standing.py",
+    "pass_feasible.py",
+)
 EXACT = {
     "perfect_tracking": True,
     "localization_noise": {"position": 0.0, "heading": 0.0, "velocity": 0.0},
@@ -230,6 +237,62 @@ def test_standing_goal_plane_and_its_verdicts():
     assert behind["y"]["plane_range_mean"] == 2.0 and behind["q"]["plane_range_mean"] == 0.0
     assert module.summarize({**base, "q": flat, "y": flat}, 0.5)["share_target_prefers_standing"] == 1.0
     assert module.summarize({**base, "q": flat, "y": peak}, 2.5)["share_target_prefers_standing"] == 1.0  # margin
+
+
+def test_pass_feasible_census_sees_a_blocked_neighbour_lane():
+    """research/pass_feasible.py: at the lattice's approach states of an exact env a pass is feasible; with
+    long boxes driving beside the ego in both neighbouring lanes over the whole horizon, no passing goal is
+    (and a staying one still is); inflating with a huge ``k_sigma`` makes every goal collide."""
+    from sb3_irp.policies.lattice import LatticePolicy
+    from sb3_irp.world.layout import (
+        EGO_S,
+        EGO_S_DOT,
+        OTH_D,
+        OTH_LENGTH,
+        OTH_S,
+        OTH_V_S,
+        OTH_WIDTH,
+        ROAD_D_MAX,
+        ROAD_D_MIN,
+        ROAD_LANE_WIDTH,
+    )
+
+    module = load_script("pass_feasible.py")
+    env = exact_env()
+    states, successes = module.approach_states(env, LatticePolicy(), 1, 0, 30.0)
+    assert states and all(np.any(module.ahead_mask(w, 30.0)) for w in states)
+    speed, gap = module.state_speed_gap(states[0])
+    assert 0.0 < gap < 30.0 and speed == pytest.approx(float(states[0]["ego"][EGO_S_DOT]))
+    spec = env.unwrapped.world_spec
+    checker = LatticePolicy(margin_s=0.0, margin_d=0.0, headway=0.0)
+    short = LatticePolicy(margin_s=0.0, margin_d=0.0, headway=0.0, tail=False)
+    free = module.census(states[:3], spec, checker, short)
+    assert free["pass_feasible"] == 1.0 and free["states_with_both"] >= 1
+
+    blocked = []
+    for w in states[:3]:
+        w = {k: np.array(v, copy=True) for k, v in w.items()}
+        ego, others, mask, road = w["ego"], w["others"], w["mask"], w["road"]
+        half_lane, t = 0.5 * float(road[ROAD_LANE_WIDTH]), spec.dt * np.arange(others.shape[1])
+        free_slots = np.flatnonzero(mask == 0)
+        assert free_slots.size >= 2
+        # two free slots become 200-m boxes driving beside the ego that cover the road from 0.5 m beyond the
+        # target lane's edges (d = 0 at its centre): every goal half a lane or more from it runs into one
+        edge = half_lane + 0.5
+        for k, (lo, hi) in zip(free_slots[:2], ((edge, road[ROAD_D_MAX] + 5.0), (road[ROAD_D_MIN] - 5.0, -edge))):
+            others[k] = 0.0
+            others[k, :, OTH_S] = ego[EGO_S] + ego[EGO_S_DOT] * t
+            others[k, :, OTH_D], others[k, :, OTH_WIDTH] = 0.5 * (lo + hi), hi - lo
+            others[k, :, OTH_LENGTH], others[k, :, OTH_V_S] = 200.0, ego[EGO_S_DOT]
+            mask[k] = 1
+        blocked.append(w)
+    out = module.census(blocked, spec, checker, short)
+    assert out["pass_feasible"] == 0.0 and out["stay_feasible"] > 0.0
+    assert np.isnan(out["pass_minus_stay_horizon"]) and out["states_with_both"] == 0
+
+    huge = gym.make("irp-obstacles-v0", config={**EXACT, "uncertainty": True, "k_sigma": 1e3}).unwrapped.world_spec
+    none = module.census(states[:3], huge, checker, short)
+    assert none["pass_feasible"] == 0.0 and none["stay_feasible"] == 0.0
 
 
 def test_target_sweep_line_statistics():
