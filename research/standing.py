@@ -28,6 +28,11 @@ the online critic ``Q(s, a)`` (minimum over critics) and the model's own critic 
 * the share of states where both ``Q`` and ``y`` peak at a passing goal (explanation 1), where only
   ``y`` does (2), where neither does (3).
 
+``--replan-periods 0.2,0.6,1.2,3`` (IRP / IRP+UP models) recomputes the target ``y`` over the same plane
+at the same states with the target actor re-planning every given period (``IRP.replan_period``; the
+critics and the actors stay the model's): how much the stored goal matters to the target as the goal
+is held longer (at the horizon the target is RP's). Written under ``replan_sweep``.
+
 ``--plot`` draws the mean over standing states of ``Q - Q(pi)`` and ``y - y(pi)`` over the plane.
 """
 
@@ -137,6 +142,26 @@ def summarize(plane: dict[str, th.Tensor], margin: float) -> dict[str, object]:
     return out
 
 
+def replan_sweep(model, obs: np.ndarray, world: dict, grid: int, periods: list[float], margin: float) -> dict:
+    """``{period: summary of y}``: the target's plane at the same states with ``model.replan_period`` set to
+    each period (the model's own period is restored afterwards)."""
+    if getattr(model, "prediction", None) != "irp":
+        raise ValueError("--replan-periods needs an IRP or IRP+UP model (prediction='irp')")
+    own = model.replan_period
+    out = {}
+    try:
+        for period in periods:
+            model.replan_period = period
+            model.replan_steps = model._replan_steps(model.world_spec)
+            model._build_targets()
+            out[str(period)] = summarize(goal_plane(model, obs, world, grid), margin)["y"]
+    finally:
+        model.replan_period = own
+        model.replan_steps = model._replan_steps(model.world_spec)
+        model._build_targets()
+    return out
+
+
 def plot(plane: dict[str, th.Tensor], path: str) -> None:
     import matplotlib
 
@@ -169,9 +194,11 @@ def main() -> None:
     parser.add_argument("--stride", type=int, default=5, help="keep one in every STRIDE standing steps")
     parser.add_argument("--grid", type=int, default=11)
     parser.add_argument("--margin", type=float, default=0.5, help="a pass must beat pi(s) by this much")
+    parser.add_argument("--replan-periods", default=None, help="comma-separated seconds: the re-planning sweep")
     parser.add_argument("--json", default=None)
     parser.add_argument("--plot", default=None)
     args = parser.parse_args()
+    periods = [float(p) for p in args.replan_periods.split(",")] if args.replan_periods else []
     if args.episodes < 1 or args.grid < 3 or args.stride < 1:
         parser.error("--episodes and --stride must be at least 1, --grid at least 3")
     if args.algo in ("ddpg", "ddpg_control"):
@@ -189,6 +216,8 @@ def main() -> None:
         result.update(summarize(plane, args.margin))
         if args.plot:
             plot(plane, args.plot)
+        if periods:
+            result["replan_sweep"] = replan_sweep(model, obs, world, args.grid, periods, args.margin)
     else:
         result["states"] = 0
     text = json.dumps(result, indent=1)

@@ -239,6 +239,25 @@ def test_standing_goal_plane_and_its_verdicts():
     assert module.summarize({**base, "q": flat, "y": peak}, 2.5)["share_target_prefers_standing"] == 1.0  # margin
 
 
+def test_standing_replan_sweep_matches_the_models_own_target_and_restores_it():
+    """research/standing.py ``replan_sweep``: at the model's own re-planning period the swept target plane
+    is the plain one; another period gives another plane; the model's period and targets come back; an RP
+    model is refused."""
+    module = load_script("standing.py")
+    model = IRP("MlpPolicy", exact_env(), prediction="irp", horizon=0.6, replan_period=0.2, learning_starts=10,
+                buffer_size=100, compile_targets=False)  # fmt: skip
+    obs, world = load_script("action_gap.py").visited_worlds(model, "irp-obstacles-v0", EXACT, 3, 0.3, 0)
+    plain = module.summarize(module.goal_plane(model, obs, world, 3), 0.5)["y"]
+    sweep = module.replan_sweep(model, obs, world, 3, [0.2, 0.6], 0.5)
+    assert sweep["0.2"] == pytest.approx(plain)
+    assert sweep["0.6"]["value_at_pi_mean"] != pytest.approx(plain["value_at_pi_mean"])
+    assert model.replan_period == 0.2 and model.replan_steps == 2
+    assert module.summarize(module.goal_plane(model, obs, world, 3), 0.5)["y"] == pytest.approx(plain)
+    rp = IRP("MlpPolicy", exact_env(), prediction="rp", horizon=0.6, learning_starts=10, buffer_size=100)
+    with pytest.raises(ValueError, match="IRP or IRP"):
+        module.replan_sweep(rp, obs, world, 3, [0.2], 0.5)
+
+
 def test_pass_feasible_census_sees_a_blocked_neighbour_lane():
     """research/pass_feasible.py: at the lattice's approach states of an exact env a pass is feasible; with
     long boxes driving beside the ego in both neighbouring lanes over the whole horizon, no passing goal is
