@@ -149,7 +149,7 @@ def main(argv: list[str] | None = None) -> dict:
     states, successes = approach_states(env, policy, args.episodes, args.seed, args.ahead)
     out: dict = {"env": args.env, "config": args.config, "driver": args.model or "lattice",
                  "episodes": args.episodes, "seed": args.seed,
-                 "ahead": args.ahead, "approach_states": len(states), "lattice_successes": successes,
+                 "ahead": args.ahead, "approach_states": len(states), "driver_successes": successes,
                  "variants": {}}  # fmt: skip
     print(f"{len(states)} approach states in {args.episodes} episodes ({out['driver']}: {successes} successes)")
     if states:
