@@ -320,3 +320,15 @@ def test_campaign_table_on_synthetic_cells(tmp_path):
     for name in ("fig5.png", "profile.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert np.isfinite(table.interval(np.array([[0.1], [0.2], [0.3]]), "iqm", 100)[1])
+
+
+def test_reference_campaign_cells_are_the_paper_campaigns_reference_cells():
+    """campaigns/reference.yml runs the reference rows of campaigns/paper.yml into the same folder: its cells
+    must have the same ids and hashes as paper.yml's reference cells, or paper.yml would run them again."""
+    root = Path(__file__).resolve().parents[1] / "campaigns"
+    paper, reference = load_campaign(root / "paper.yml"), load_campaign(root / "reference.yml")
+    assert paper.output == reference.output
+    policies = {m.name for m in paper.methods if not m.trained}
+    paper_cells = {c.id: c.hash for c in expand_cells(paper) if c.method in policies}
+    reference_cells = {c.id: c.hash for c in expand_cells(reference)}
+    assert len(reference_cells) == 16 and reference_cells == paper_cells
