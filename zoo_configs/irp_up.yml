@@ -48,9 +48,12 @@ irp-obstacles-v0: &defaults
   noise_tau: 1.0
   # prediction horizon of RP/IRP/IRP+UP in seconds: the env's 3 s of predicted trajectories (15 steps)
   horizon: 3.0
-  # replan_period is left at the paper's choice (unset: pi' re-plans at every predicted policy step). In
-  # our runs that target is nearly affine in the action and IRP does not learn; with
-  # `-params replan_period:0.5` it does (results/archive/investigation_log.md, section 11 and 13)
+  # replan_period is left at the paper's choice (unset: pi' re-plans at every predicted policy step). On the
+  # old scenarios that target was nearly affine in the action and IRP did not learn, with a 0.5-s period it
+  # did (results/archive/investigation_log.md, sections 11 and 13). On the validation seeds of the current
+  # scenario 1 (3e4 steps, seeds 100-102) no period made IRP learn reliably: 0.6 s 20.0 % mean success
+  # (0 / 0 / 60), 1.2 s 15.6 % (6.7 / 0 / 40); IRP+UP 0 % in the paper's form, at 0.6 s and at 1.2 s
+  # (results/validation/period/README.md, third slice). `-params replan_period:0.6` sets one
   # (on seed 0, IRP+UP also needed a 1-sigma inflation, --env-kwargs "config:dict(k_sigma=1.0)"; seed 1
   # confirmed it in lane change only: results/README.md, "A second seed")
   # clip the bootstrap value Q'(o_H') to [min_return, r_max / (1 - gamma)], the returns the reward pays (not in
