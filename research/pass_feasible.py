@@ -63,23 +63,14 @@ DEFAULT_VARIANTS = {
 
 def approach_states(env, policy, episodes: int, seed: int, ahead: float) -> tuple[list[dict], int]:
     """The worlds of the approach states visited by ``policy`` (a reference policy or a model), and the
-    number of its successes."""
-    spec = env.unwrapped.world_spec
-    reference = isinstance(policy, LatticePolicy)
+    number of its successes (episodes run by :func:`sb3_irp.evaluate.run_episode`)."""
+    from sb3_irp.evaluate import run_episode
+
     states, successes = [], 0
     for e in tqdm(range(episodes), desc="episodes", leave=False):
-        obs, info = env.reset(seed=seed + e)
-        if reference:
-            policy.reset(seed + e)
-        done = False
-        while not done:
-            w = info["world"]
-            if np.any(ahead_mask(w, ahead)):
-                states.append({k: np.array(v, copy=True) for k, v in w.items()})
-            action = policy.act(w, spec) if reference else policy.predict(obs, deterministic=True)[0]
-            obs, _, terminated, truncated, info = env.step(action)
-            done = terminated or truncated
-        successes += bool(info.get("is_success", False))
+        episode = run_episode(policy, env, seed + e, trace=True)
+        states += [w for w in episode["worlds"] if np.any(ahead_mask(w, ahead))]
+        successes += episode["is_success"]
     return states, successes
 
 
@@ -105,7 +96,7 @@ def census(states: list[dict], spec, policy: LatticePolicy, short: LatticePolicy
     for w in states:
         actions = policy.candidates(w, spec)
         scores = policy.score(w, spec, actions, margins=False)
-        returns_3s = short.score(w, spec, actions, margins=False).returns
+        returns_3s = short.score(w, spec, actions, margins=False, egos=scores.egos).returns  # the same plans
         d_target = goal_of(actions, w, spec)[:, G_D]
         passing = np.abs(d_target) >= PASSING_D
         feasible = ~scores.collides
