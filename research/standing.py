@@ -147,18 +147,18 @@ def replan_sweep(model, obs: np.ndarray, world: dict, grid: int, periods: list[f
     each period (the model's own period is restored afterwards)."""
     if getattr(model, "prediction", None) != "irp":
         raise ValueError("--replan-periods needs an IRP or IRP+UP model (prediction='irp')")
-    own = model.replan_period
-    out = {}
-    try:
-        for period in periods:
-            model.replan_period = period
-            model.replan_steps = model._replan_steps(model.world_spec)
-            model._build_targets()
-            out[str(period)] = summarize(goal_plane(model, obs, world, grid), margin)["y"]
-    finally:
-        model.replan_period = own
+    def set_period(period: float | None) -> None:
+        model.replan_period = period
         model.replan_steps = model._replan_steps(model.world_spec)
         model._build_targets()
+
+    own, out = model.replan_period, {}
+    try:
+        for period in periods:
+            set_period(period)
+            out[str(period)] = summarize(goal_plane(model, obs, world, grid), margin)["y"]
+    finally:
+        set_period(own)
     return out
 
 
