@@ -105,6 +105,29 @@ def test_cells_seed_major_and_hashes(tmp_path):
     assert changed[0].definition["evaluation"] == {"episodes": 3, "seed": 10000}  # the test protocol's first seed
 
 
+def test_a_changed_env_default_makes_every_cell_of_the_scenario_stale(tmp_path, monkeypatch):
+    """The scenario's default env config is part of every cell's definition, trained or reference: a changed
+    benchmark key (here the reward's lateral weight) gives new hashes for that scenario and only for it."""
+    import envs.scenarios
+
+    methods = {"rp": {"algo": "rp"}, "lattice": {"policy": "lattice"}}
+    path = write_campaign(tmp_path / "c.yml", "out", methods=methods, seeds=[0], scenarios=[ENV, "irp-traffic-v0"])
+    before = {c.id: c.hash for c in expand_cells(load_campaign(path))}
+    assert all(c.definition["env_defaults"]["reward"]["d"] == -0.1 for c in expand_cells(load_campaign(path)))
+    original = envs.scenarios.ObstaclesEnv.default_config.__func__
+
+    def changed(cls):
+        config = original(cls)
+        config["reward"] = {**config["reward"], "d": -0.05}
+        return config
+
+    monkeypatch.setattr(envs.scenarios.ObstaclesEnv, "default_config", classmethod(changed))
+    after = {c.id: c.hash for c in expand_cells(load_campaign(path))}
+    assert after.keys() == before.keys()
+    stale = {i for i in before if before[i] != after[i]}
+    assert stale == {i for i in before if ENV in i} and len(stale) == 2
+
+
 def test_estimates_by_method_then_kind():
     from sb3_irp.campaign.cells import Cell
 

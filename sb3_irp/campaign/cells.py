@@ -2,8 +2,10 @@
 
 A cell's *definition* is everything that decides its result: the method (algorithm, ``params``,
 ``env_kwargs``, and the zoo YAML section they override, so that a changed default invalidates the cell), the
-scenario, the training seed, the budget, the fixed training flags and the evaluation episodes. Its *hash* is
-the first 16 hex digits of the SHA-256 of the definition as canonical JSON. A cell is **done** when
+scenario and its default env config (``env_defaults``: the benchmark's keys of ``envs/config.py``, the
+scenario's own and highway-env's, so that a changed benchmark invalidates every cell of it), the training
+seed, the budget, the fixed training flags and the evaluation episodes. Its *hash* is the first 16 hex digits
+of the SHA-256 of the definition as canonical JSON. A cell is **done** when
 ``OUT/cells/<method>/<env>/seed<k>.json`` exists, parses, and records the same hash; a file that does not parse
 is **corrupt** and one with another hash is **stale**; both are run again.
 
@@ -15,6 +17,7 @@ evaluation alone, so it is one cell per scenario, filed under the campaign's fir
 from __future__ import annotations
 
 import hashlib
+import importlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,11 +79,26 @@ def _hyperparams(method: MethodSpec, env: str) -> dict[str, Any]:
     return {**section, **method.params}
 
 
+def scenario_defaults(env: str) -> dict[str, Any]:
+    """The default config of scenario ``env`` (``cls.default_config()`` of its entry point), JSON-canonical.
+
+    A cell's result depends on it as much as on the zoo YAML: the reward weights, the scene, the time limit and
+    the action ranges are env defaults, not hyperparameters."""
+    from sb3_irp.registration import ENV_IDS
+
+    if env not in ENV_IDS:
+        raise ValueError(f"unknown scenario {env!r}; expected one of {tuple(ENV_IDS)}")
+    module, name = ENV_IDS[env].split(":")
+    cls = getattr(importlib.import_module(module), name)
+    return json.loads(canonical_json(cls.default_config()))
+
+
 def cell_definition(campaign: Campaign, method: MethodSpec, env: str, seed: int) -> dict[str, Any]:
     evaluation = {"episodes": campaign.eval_episodes, "seed": campaign.eval_seed}
     if not method.trained:
         return {"method": method.name, "kind": "policy", "policy": method.policy, "env": env,
-                "env_kwargs": method.env_kwargs, "evaluation": evaluation}  # fmt: skip
+                "env_kwargs": method.env_kwargs, "env_defaults": scenario_defaults(env),
+                "evaluation": evaluation}  # fmt: skip
     hyperparams = _hyperparams(method, env)
     hyperparams.pop("n_timesteps", None)  # the budget below
     # a canonical, JSON-round-trip form: the result file records exactly what was hashed
@@ -95,6 +113,7 @@ def cell_definition(campaign: Campaign, method: MethodSpec, env: str, seed: int)
                 "n_timesteps": campaign.n_timesteps,
                 "params": method.params,
                 "env_kwargs": method.env_kwargs,
+                "env_defaults": scenario_defaults(env),
                 "hyperparams": hyperparams,
                 "train_flags": list(TRAIN_FLAGS),
                 "evaluation": evaluation,
