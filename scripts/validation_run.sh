@@ -18,7 +18,9 @@ commit=$(git rev-parse --short HEAD)
 start=$(date +%s)
 "${cmd[@]}" > "$logs/${env_id}_seed$seed.log" 2>&1
 trained=$(( $(date +%s) - start ))
-run=$(ls -td "$logs/$algo/${env_id}"_* | head -1)
+# the run folder this training wrote (rl_zoo3 prints it); not the newest folder, which may be a parallel run's
+run=$(sed -n 's/^Log path: //p' "$logs/${env_id}_seed$seed.log" | tail -1)
+[ -f "$run/$env_id.zip" ] || { echo "no model $run/$env_id.zip (see $logs/${env_id}_seed$seed.log)" >&2; exit 1; }
 python -m sb3_irp.evaluate --model "$run/$env_id.zip" -n "$episodes" --seed 20000 --no-progress \
   -o "$out/seed$seed.json" > "$logs/${env_id}_seed${seed}_eval.log" 2>&1
 printf '%s\t%s\t%s\t%s\t%s\t%s\t%s\t%s\n' "$(date -u +%FT%TZ)" "$commit" "$label" "$env_id" \
