@@ -78,6 +78,10 @@ def test_bad_inputs():
         small_model(replan_period="fast")
     with pytest.raises(ValueError, match="clip_bootstrap must be a bool"):
         small_model(clip_bootstrap="yes")
+    with pytest.raises(ValueError, match="input_inflation must be one of"):
+        small_model(input_inflation="step0")
+    with pytest.raises(ValueError, match="option of uncertainty propagation"):
+        small_model(input_inflation="observed")
     with pytest.raises(ValueError, match="exposing `world_spec`"):
         IRP("MlpPolicy", DummyVecEnv([NoWorldEnv]))
     with pytest.raises(ValueError, match="Minkowski-inflated"):
@@ -391,10 +395,13 @@ def test_save_load_round_trip(tmp_path):
     np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
     assert loaded.clip_bootstrap and loaded._target_builder.value_max == pytest.approx(max_return(model.world_spec, 0.95))
-    irp = small_model(env, uncertainty=True, horizon=0.8, replan_period=0.4, clip_bootstrap=False)
+    irp = small_model(env, uncertainty=True, horizon=0.8, replan_period=0.4, clip_bootstrap=False,
+                      input_inflation="observed")  # fmt: skip
+    assert irp._target_builder.observed_inputs and not model._target_builder.observed_inputs
     irp.save(tmp_path / "irp.zip")
     loaded_irp = IRP.load(tmp_path / "irp.zip")
     assert (loaded_irp.replan_period, loaded_irp.replan_steps) == (0.4, 4)
+    assert loaded_irp.input_inflation == "observed" and loaded_irp._target_builder.observed_inputs
     assert loaded_irp._target_builder.replan_steps == 4
     assert not loaded_irp.clip_bootstrap and loaded_irp._target_builder.value_max is None
 

@@ -92,13 +92,16 @@ def reference_target(
     value_min=-float("inf"),
     orders=None,
     candidates=None,
+    input_inflation="propagated",
 ):
     """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
     with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans; the
     bootstrap value is ``max(min(Q', value_max), value_min)``). Observations of predicted step ``k`` by
     the slow reference ``f`` (sorted by distance at ``k``); ``orders``, a list, receives the participants
     each observation fed to a network holds (slot order); ``candidates [M, 4]``: the greedy bootstrap's
-    actions, the bootstrap value is then the best of ``pi'`` and them, before the clip)."""
+    actions, the bootstrap value is then the best of ``pi'`` and them, before the clip). With
+    ``input_inflation="observed"`` the observations fed to the networks inflate the boxes of step ``k``
+    with the covariances of step 0, the collision checks with those of step ``k``)."""
     ego0 = samples.ego[i].numpy()
     others = samples.others[i].numpy()  # [N, H+1, 7]
     mask = samples.mask[i].numpy()
@@ -114,12 +117,13 @@ def reference_target(
     # participants at rest at t (UncertaintyModel.static_speed) take the covariances without process noise
     rest = [math.hypot(o[0, OTH_V_S], o[0, OTH_V_D]) < spec.uncertainty.static_speed for o in others]
 
-    def seen(ego, k):
-        """World at predicted step k as the agent and g see it (inflated under UP)."""
+    def seen(ego, k, net=False):
+        """World at predicted step k as g (or, ``net``, the networks) see it (inflated under UP)."""
         oth = others[:, k]
+        c = 0 if net and input_inflation == "observed" else k  # the covariances' step
         if uncertainty:
-            e_seen, _ = inflate_world(ego, oth, ego_cov[k], others_cov[k], k_sigma)
-            o_seen = [inflate_world(ego, oth[j : j + 1], ego_cov[k], (static_cov if rest[j] else others_cov)[k], k_sigma)[1]
+            e_seen, _ = inflate_world(ego, oth, ego_cov[c], others_cov[c], k_sigma)
+            o_seen = [inflate_world(ego, oth[j : j + 1], ego_cov[c], (static_cov if rest[j] else others_cov)[c], k_sigma)[1]
                       for j in range(len(oth))]  # fmt: skip
             return e_seen, np.concatenate(o_seen, axis=0)
         return ego, oth
@@ -153,7 +157,7 @@ def reference_target(
         p, start, since = p0, ego0, 1  # the plan in force, where it was made, steps followed so far
         for k in range(1, h):
             if since == replan_steps:
-                e_seen, o_seen = seen(ego, k)
+                e_seen, o_seen = seen(ego, k, net=True)
                 a = pi(f(e_seen, o_seen))
                 p, start, since = plan(ego, goal_from_action(a, ego, road, spec)), ego, 0
             since += 1
@@ -166,7 +170,7 @@ def reference_target(
         y += gamma**k * float(r)
         if collided or offroad:
             return y
-    e_seen, o_seen = seen(egos[h], h)
+    e_seen, o_seen = seen(egos[h], h, net=True)
     return y + gamma**h * q(f(e_seen, o_seen))
 
 
@@ -217,6 +221,32 @@ def test_batched_targets_match_reference(prediction, uncertainty, h, c):
     if h >= 20:
         # the batch exercises both branches of the termination mask
         assert 0 < int(out.ended_collision.sum()) < int(out.valid.sum())
+
+
+@pytest.mark.parametrize("prediction,h,c", [("irp", 30, 1), ("irp", 30, 5), ("rp", 20, 1)])
+def test_observed_input_inflation_matches_reference(prediction, h, c):
+    """``input_inflation="observed"``: the networks see the step-0 inflation at every predicted step, the
+    collision checks the propagated one; the targets equal the reference's and differ from the paper's form."""
+    spec = WorldSpec(max_others=3, world_slots=6, sensor_range=25.0, inflate_observation=True)
+    actor, critic = make_nets(spec)
+    samples = make_samples(spec, 48, seed=2)
+    out = {}
+    for inflation in ("observed", "propagated"):
+        builder = TargetBuilder(spec, GAMMA, prediction, True, h, dtype=th.float64, replan_steps=c,
+                                input_inflation=inflation)  # fmt: skip
+        with th.no_grad():
+            out[inflation] = builder(samples, actor, critic)
+    ref = [reference_target(samples, i, actor, critic, spec, GAMMA, prediction, True, h, c, input_inflation="observed")
+           for i in range(48)]  # fmt: skip
+    np.testing.assert_allclose(out["observed"].target[:, 0].numpy(), ref, rtol=1e-5, atol=1e-5)
+    if prediction == "rp":  # the same plan and boxes in the collision checks; IRP's re-plans see other inputs
+        assert th.equal(out["observed"].ended_collision, out["propagated"].ended_collision)
+    valid = out["observed"].valid
+    assert not th.allclose(out["observed"].obs_h[valid], out["propagated"].obs_h[valid])
+    with pytest.raises(ValueError, match="input_inflation"):
+        TargetBuilder(spec, GAMMA, prediction, True, h, input_inflation="step0")
+    with pytest.raises(ValueError, match="needs uncertainty"):
+        TargetBuilder(WorldSpec(), GAMMA, prediction, False, h, input_inflation="observed")
 
 
 @pytest.mark.parametrize("prediction,h", [("irp", 30), ("rp", 20)])
@@ -447,15 +477,20 @@ def test_near_miss_is_safe_for_rp_and_a_collision_under_up():
     assert float(outs["rp_up"].bootstrap[0]) == 0.0
 
 
-@pytest.mark.parametrize("prediction,rollout_dtype", [("rp", "float32"), ("irp", "float32"), ("irp", "bfloat16")])
-def test_compiled_targets_equal_eager(prediction, rollout_dtype):
+@pytest.mark.parametrize(
+    "prediction,rollout_dtype,inflation",
+    [("rp", "float32", "propagated"), ("irp", "float32", "propagated"), ("irp", "bfloat16", "propagated"),
+     ("irp", "float32", "observed")],
+)  # fmt: skip
+def test_compiled_targets_equal_eager(prediction, rollout_dtype, inflation):
     """``compile=True`` (IRP's default) computes the same targets as the eager code (UP on: every piece runs)."""
     spec = WorldSpec(inflate_observation=True)
     actor, critic = make_nets(spec, double=False, scale=0.2)
     samples = make_samples(spec, 64, seed=5, dtype=th.float32)
     outs = []
     for compile_ in (False, True):
-        builder = TargetBuilder(spec, GAMMA, prediction, True, 12, compile=compile_, rollout_dtype=rollout_dtype)
+        builder = TargetBuilder(spec, GAMMA, prediction, True, 12, compile=compile_, rollout_dtype=rollout_dtype,
+                                input_inflation=inflation)  # fmt: skip
         with th.no_grad():
             outs.append(builder(samples, actor, critic))
             if compile_:
@@ -501,7 +536,7 @@ def _assert_outputs_close(a_out, b_out) -> None:
 def _check_guard_skipping(builder, spec, actor, critic) -> None:
     """Repeated compiled calls skip dynamo's guards; a new batch size, or networks changed in place
     (as Polyak averaging does), must still give the eager targets."""
-    eager = TargetBuilder(spec, GAMMA, "irp", True, 12)
+    eager = TargetBuilder(spec, GAMMA, "irp", True, 12, input_inflation=builder.input_inflation)
     with th.no_grad():
         for batch, seed in ((64, 7), (32, 8), (64, 9)):
             samples = make_samples(spec, batch, seed=seed, dtype=th.float32)

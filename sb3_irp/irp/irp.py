@@ -28,6 +28,7 @@ from sb3_irp.common.validation import check_batch_fits, check_count, check_off_p
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
 from sb3_irp.irp.counterfactual import with_counterfactual_actions
 from sb3_irp.irp.targets import (
+    INPUT_INFLATIONS,
     PREDICTIONS,
     TargetBuilder,
     TargetOutput,
@@ -120,6 +121,11 @@ class IRP(DDPG):
         ``Q'(o_H', pi'(o_H'))`` and ``Q'`` at ``M`` uniform actions (a greedy bootstrap, as in Q-learning over
         sampled actions); ``0`` (default) is the paper's ``pi'`` alone (:class:`~sb3_irp.irp.targets.TargetBuilder`).
         Not in the paper.
+    :param input_inflation: UP only: the boxes in the networks' inputs ``o_k`` at predicted steps.
+        ``"propagated"`` (default, the paper's Algorithm 1) inflates them with the propagated covariance
+        ``Sigma_k``, as the collision checks do; ``"observed"`` keeps the step-0 inflation ``Sigma_0`` that
+        every real, and so every stored, observation has, and ``Sigma_k`` enters the collision checks only
+        (``docs/algorithm.md``, "Inflation in the networks' inputs"). Not in the paper.
 
     The env must expose ``world_spec`` (a :class:`~sb3_irp.world.layout.WorldSpec`) and put
     ``info["world"]`` in every reset and step info. The other arguments are DDPG's.
@@ -157,6 +163,7 @@ class IRP(DDPG):
         clip_bootstrap: bool = True,
         counterfactual_actions: int = 0,
         bootstrap_candidates: int = 0,
+        input_inflation: str = "propagated",
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -179,6 +186,8 @@ class IRP(DDPG):
         check_count("bootstrap_candidates", bootstrap_candidates)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
+        if input_inflation not in INPUT_INFLATIONS:
+            raise ValueError(f"input_inflation must be one of {INPUT_INFLATIONS}, got {input_inflation!r}")
         super().__init__(
             policy=policy,
             env=env,
@@ -210,6 +219,7 @@ class IRP(DDPG):
         self.clip_bootstrap = clip_bootstrap
         self.counterfactual_actions = int(counterfactual_actions)
         self.bootstrap_candidates = int(bootstrap_candidates)
+        self.input_inflation = input_inflation
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
         #: the divergence warning of ``train()`` was given (once per model)
@@ -254,6 +264,10 @@ class IRP(DDPG):
             raise ValueError(
                 "clip_bootstrap=True clips Q' at the largest return r_max / (1 - gamma), but this reward is unbounded "
                 "above (a positive penalty weight, or gamma >= 1): use clip_bootstrap=False"
+            )
+        if getattr(self, "input_inflation", "propagated") != "propagated" and not self.uncertainty:
+            raise ValueError(
+                f"input_inflation={self.input_inflation!r} is an option of uncertainty propagation (uncertainty=True)"
             )
         if self.uncertainty and not spec.inflate_observation:
             raise ValueError(
@@ -330,6 +344,8 @@ class IRP(DDPG):
             value_max=max_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
             value_min=min_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
             bootstrap_candidates=self.bootstrap_candidates,
+            # models saved before input_inflation existed: the paper's
+            input_inflation=getattr(self, "input_inflation", "propagated"),
         )
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:

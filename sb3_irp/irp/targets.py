@@ -36,6 +36,12 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
   ``UncertaintyModel.static_speed > 0``, ``WorldSpec.static_covariances()[k]``) both in the observation ``o_k`` fed to the
   networks and in the collision check of ``g``. All ``N`` participants are inflated once (prologue)
   and ``observe`` takes their sizes as given (the inflation does not move the centres it sorts by).
+  With ``input_inflation="observed"`` (ours) the networks' inputs ``o_k`` keep the step-0 inflation
+  ``Sigma_0`` that every real observation has (the env inflates with ``Sigma_0``, so every stored
+  observation the critic is fitted at has it), and ``Sigma_k`` enters the collision checks of ``g`` only.
+  The paper's ``"propagated"`` feeds ``pi'`` and ``Q'`` boxes that grow with ``k`` (at 3 s and
+  ``k_sigma = 2`` the others' by 1.8 m per side against 0.4 m in any observation): inputs the networks
+  were never fitted at (``docs/algorithm.md``, "Inflation in the networks' inputs").
 
 The rollouts use the *target* actor and critic: ``y`` is the return of the slowly moving target
 policy, like DDPG's ``Q'(s_{t+1}, pi'(s_{t+1}))``; re-planning with the online actor would make the
@@ -69,6 +75,7 @@ from sb3_irp.world.planner import Plan
 
 PREDICTIONS = ("rp", "irp")
 ROLLOUT_DTYPES = ("float32", "bfloat16")
+INPUT_INFLATIONS = ("propagated", "observed")
 
 
 def min_q(critic, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -147,6 +154,9 @@ class TargetBuilder:
         :func:`sb3_irp.irp.irp.max_return` gives the reward's bound ``r_max / (1 - gamma)``
     :param value_min: lower clip of the bootstrap value (``None``: no clip); :func:`sb3_irp.irp.irp.min_return`
         gives the reward's bound (finite with a ``penalty_floor``)
+    :param input_inflation: UP only: the boxes of the networks' inputs ``o_k``: ``"propagated"`` (the
+        paper's Algorithm 1: inflated with ``Sigma_k``, as in the collision checks) or ``"observed"``
+        (inflated with ``Sigma_0``, as the env's observations are; ``Sigma_k`` in the collision checks only)
     :param bootstrap_candidates: ``M``: the bootstrap value is the best of ``Q'(o_{H'}, pi'(o_{H'}))`` and
         ``Q'(o_{H'}, a_j)`` for ``M`` actions ``a_j`` drawn uniformly in ``[-1, 1]^4`` per sample
         (:meth:`draw_candidates`; each value the minimum over critics, then clipped); ``0`` (default) is the
@@ -175,6 +185,7 @@ class TargetBuilder:
         value_max: float | None = None,
         value_min: float | None = None,
         bootstrap_candidates: int = 0,
+        input_inflation: str = "propagated",
     ):
         if prediction not in PREDICTIONS:
             raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
@@ -201,6 +212,13 @@ class TargetBuilder:
         if self.value_min is not None and self.value_max is not None and self.value_min > self.value_max:
             raise ValueError(f"value_min ({value_min}) must not exceed value_max ({value_max})")
         self.bootstrap_candidates = check_count("bootstrap_candidates", bootstrap_candidates)
+        if input_inflation not in INPUT_INFLATIONS:
+            raise ValueError(f"input_inflation must be one of {INPUT_INFLATIONS}, got {input_inflation!r}")
+        if input_inflation != "propagated" and not self.uncertainty:
+            raise ValueError(f"input_inflation={input_inflation!r} needs uncertainty propagation (uncertainty=True)")
+        self.input_inflation = input_inflation
+        #: the networks' inputs keep the step-0 inflation of the real observations
+        self.observed_inputs = input_inflation == "observed"
         self.device = th.device(device)
         self.dtype = dtype
         h = self.horizon_steps
@@ -217,6 +235,7 @@ class TargetBuilder:
         self.bootstrap_discount = self.gamma**h
         # one contiguous [2, 2] per step: the compiled step sees the same input layout for every k
         self._ego_cov_steps = [c.clone() for c in self.ego_cov]
+        self._ego_cov0 = self.ego_cov[0].clone()  # the inputs' ego inflation under input_inflation="observed"
         self.compile = bool(compile)
         if rollout_dtype not in ROLLOUT_DTYPES:
             raise ValueError(f"rollout_dtype must be one of {ROLLOUT_DTYPES}, got {rollout_dtype!r}")
@@ -237,6 +256,11 @@ class TargetBuilder:
     def _inflate_others(self, others: th.Tensor, cov: th.Tensor) -> th.Tensor:
         return inflate_others(others, cov, self.k_sigma)
 
+    def _net_ego(self, ego: th.Tensor, seen: th.Tensor) -> th.Tensor:
+        """The ego as the networks see it: ``seen`` (the collision checks' inflation), or under
+        ``input_inflation="observed"`` the un-inflated ``ego`` inflated with ``Sigma_0``."""
+        return inflate_ego(ego, self._ego_cov0, self.k_sigma) if self.observed_inputs else seen
+
     # ------------------------------------------------------------------ pure tensor pieces (compiled)
     def prologue(self, ego0, action0, others, mask, road):
         """Others along the horizon (inflated under UP) and the first predicted ego state(s).
@@ -250,21 +274,24 @@ class TargetBuilder:
             # [H'+1, 1, 2, 2]; [B, H'+1, N, 2, 2] with participants at rest at t (no process noise)
             static_cov = self.others_static_cov[:, None]
             cov = select_covariance(others[:, :1], self.others_cov[:, None], static_cov, self.static_speed)
-            others = self._inflate_others(others, cov)
+            raw, others = others, self._inflate_others(others, cov)
+            # the networks' inputs: the same boxes, or the step-0 inflation of the real observations
+            inputs = self._inflate_others(raw, cov[..., :1, :, :, :]) if self.observed_inputs else others
+        else:
+            inputs = others
         plan0 = plan(ego0, goal_from_action(action0, ego0, road, spec))
         if self.prediction == "rp":
             taus = dt * th.arange(1, h + 1, dtype=ego0.dtype, device=ego0.device)
             p = Plan(lon=plan0.lon[:, None], lat=plan0.lat[:, None], T=plan0.T[:, None])
             egos = th.cat([ego0[:, None], advance(ego0[:, None], p, taus)], dim=1)  # [B, H'+1, 9]
-            if self.uncertainty:
-                egos = self._inflate_ego(egos, self.ego_cov)
-            return others, egos, observe(egos[:, h], others[:, h], mask, road, spec)
+            seen = self._inflate_ego(egos, self.ego_cov) if self.uncertainty else egos
+            return others, seen, observe(self._net_ego(egos[:, h], seen[:, h]), inputs[:, h], mask, road, spec)
         ego1 = advance(ego0, plan0, dt)
         seen0 = self._inflate_ego(ego0, self.ego_cov[0]) if self.uncertainty else ego0
         seen1 = self._inflate_ego(ego1, self.ego_cov[1]) if self.uncertainty else ego1
-        obs1 = observe(seen1, others[:, 1], mask, road, spec)
+        obs1 = observe(self._net_ego(ego1, seen1), inputs[:, 1], mask, road, spec)
         bi = batch_innermost
-        return others, bi(others), bi(mask), bi(road), plan0, ego1, seen0, seen1, obs1
+        return others, bi(inputs), bi(mask), bi(road), plan0, ego1, seen0, seen1, obs1
 
     def replan_step(self, actor, ego, obs, others_next, mask, road, cov_next):
         """Re-plan from ``ego_k`` with ``a_k = pi'(o_k)``: the new plan, ``ego_{k+1}``, its seen version, ``o_{k+1}``."""
@@ -296,7 +323,7 @@ class TargetBuilder:
         """The body of :meth:`follow_plan`."""
         ego_next = advance(ego_j, p, tau)
         seen = self._inflate_ego(ego_next, cov_next) if self.uncertainty else ego_next
-        return ego_next, seen, observe(seen, others_next, mask, road, self.spec)
+        return ego_next, seen, observe(self._net_ego(ego_next, seen), others_next, mask, road, self.spec)
 
     def draw_candidates(self, batch: int, device: th.device) -> th.Tensor | None:
         """``[M * batch, 4]`` uniform actions in ``[-1, 1]^4`` for the greedy bootstrap (candidate-major), or
