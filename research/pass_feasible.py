@@ -28,6 +28,10 @@ Printed (and written with ``--json``) per variant:
   minus the best staying one's; ``pass_minus_stay_tail`` the same with the lattice's cruise value added
   at the horizon (a free road ahead: it overrates a staying goal that drives on towards the parked car,
   so it is an upper bound for staying);
+* ``own_collides``: the share of approach states where the check predicts a collision within the horizon
+  for the driver's *own* action there; ``own_collides_in_successes`` the same over the states of the
+  driver's successful episodes (manoeuvres that did pass, which a target with this check would end at the
+  collision penalty);
 * ``speed`` and ``gap``: the mean ego speed (m/s) and distance to the nearest participant ahead (m) at
   those states.
 
@@ -63,13 +67,15 @@ DEFAULT_VARIANTS = {
 
 def approach_states(env, policy, episodes: int, seed: int, ahead: float) -> tuple[list[dict], int]:
     """The worlds of the approach states visited by ``policy`` (a reference policy or a model), and the
-    number of its successes (episodes run by :func:`sb3_irp.evaluate.run_episode`)."""
+    number of its successes (episodes run by :func:`sb3_irp.evaluate.run_episode`). Each world also holds
+    the driver's own ``action`` there and whether its episode was a ``success``."""
     from sb3_irp.evaluate import run_episode
 
     states, successes = [], 0
     for e in tqdm(range(episodes), desc="episodes", leave=False):
         episode = run_episode(policy, env, seed + e, trace=True)
-        states += [w for w in episode["worlds"] if np.any(ahead_mask(w, ahead))]
+        states += [{**w, "action": a, "success": bool(episode["is_success"])}
+                   for w, a in zip(episode["worlds"], episode["actions"]) if np.any(ahead_mask(w, ahead))]  # fmt: skip
         successes += episode["is_success"]
     return states, successes
 
@@ -92,8 +98,13 @@ def state_speed_gap(w: dict) -> tuple[float, float]:
 def census(states: list[dict], spec, policy: LatticePolicy, short: LatticePolicy) -> dict[str, float]:
     """Feasible passing / staying goals under ``spec``'s check at each state (see the module docstring);
     ``policy`` scores with the cruise value, ``short`` (the same check) without it."""
-    pass_ok, stay_ok, diffs, diffs_3s = [], [], [], []
+    pass_ok, stay_ok, diffs, diffs_3s, own, own_success = [], [], [], [], [], []
     for w in states:
+        if "action" in w:  # the driver's own action, under the same check
+            hit = bool(policy.score(w, spec, np.asarray(w["action"])[None], margins=False).collides[0])
+            own.append(hit)
+            if w["success"]:
+                own_success.append(hit)
         actions = policy.candidates(w, spec)
         scores = policy.score(w, spec, actions, margins=False)
         returns_3s = short.score(w, spec, actions, margins=False, egos=scores.egos).returns  # the same plans
@@ -111,6 +122,9 @@ def census(states: list[dict], spec, policy: LatticePolicy, short: LatticePolicy
         "pass_minus_stay_horizon": float(np.mean(diffs_3s)) if diffs else float("nan"),
         "pass_minus_stay_tail": float(np.mean(diffs)) if diffs else float("nan"),
         "states_with_both": len(diffs),
+        "own_collides": float(np.mean(own)) if own else float("nan"),
+        "own_collides_in_successes": float(np.mean(own_success)) if own_success else float("nan"),
+        "states_in_successes": len(own_success),
     }
 
 
@@ -155,7 +169,8 @@ def main(argv: list[str] | None = None) -> dict:
         v = out["variants"][name]
         print(f"{name:32s} pass feasible {v['pass_feasible']:6.1%}  stay feasible {v['stay_feasible']:6.1%}  "
               f"pass - stay: horizon {v['pass_minus_stay_horizon']:+6.2f}, with tail {v['pass_minus_stay_tail']:+6.2f} "
-              f"({v['states_with_both']} states)")  # fmt: skip
+              f"({v['states_with_both']} states); own action collides {v['own_collides']:6.1%}, "
+              f"in successful episodes {v['own_collides_in_successes']:6.1%}")  # fmt: skip
     if args.json:
         with open(args.json, "w") as f:
             json.dump(out, f, indent=2)

@@ -32,6 +32,8 @@ the online critic ``Q(s, a)`` (minimum over critics) and the model's own critic 
 at the same states with the target actor re-planning every given period (``IRP.replan_period``; the
 critics and the actors stay the model's): how much the stored goal matters to the target as the goal
 is held longer (at the horizon the target is RP's). Written under ``replan_sweep``.
+``--input-inflations propagated,observed`` (IRP+UP models) does the same with the boxes of the networks'
+inputs at predicted steps (``IRP.input_inflation``): written under ``inflation_sweep``.
 
 ``--plot`` draws the mean over standing states of ``Q - Q(pi)`` and ``y - y(pi)`` over the plane.
 """
@@ -142,23 +144,33 @@ def summarize(plane: dict[str, th.Tensor], margin: float) -> dict[str, object]:
     return out
 
 
-def replan_sweep(model, obs: np.ndarray, world: dict, grid: int, periods: list[float], margin: float) -> dict:
-    """``{period: summary of y}``: the target's plane at the same states with ``model.replan_period`` set to
-    each period (the model's own period is restored afterwards)."""
-    if getattr(model, "prediction", None) != "irp":
-        raise ValueError("--replan-periods needs an IRP or IRP+UP model (prediction='irp')")
-    def set_period(period: float | None) -> None:
-        model.replan_period = period
+#: the target settings a sweep varies: the models each applies to, and its value in models saved before it existed
+SWEEPS = {
+    "replan_period": ("an IRP or IRP+UP model (prediction='irp')", lambda m: getattr(m, "prediction", None) == "irp", None),
+    "input_inflation": ("an IRP+UP model (uncertainty=True)", lambda m: bool(getattr(m, "uncertainty", False)), "propagated"),
+}
+
+
+def setting_sweep(model, obs: np.ndarray, world: dict, grid: int, name: str, values: list, margin: float) -> dict:
+    """``{str(value): summary of y}``: the target's plane at the same states with the model's target setting
+    ``name`` (a key of :data:`SWEEPS`: ``IRP.replan_period`` or ``IRP.input_inflation``) set to each value;
+    the critics and actors stay the model's, and its own setting is restored afterwards."""
+    what, applies, default = SWEEPS[name]
+    if not applies(model):
+        raise ValueError(f"a sweep of {name} needs {what}")
+
+    def set_value(value) -> None:
+        setattr(model, name, value)
         model.replan_steps = model._replan_steps(model.world_spec)
         model._build_targets()
 
-    own, out = model.replan_period, {}
+    own, out = getattr(model, name, default), {}
     try:
-        for period in periods:
-            set_period(period)
-            out[str(period)] = summarize(goal_plane(model, obs, world, grid), margin)["y"]
+        for value in values:
+            set_value(value)
+            out[str(value)] = summarize(goal_plane(model, obs, world, grid), margin)["y"]
     finally:
-        set_period(own)
+        set_value(own)
     return out
 
 
@@ -195,10 +207,13 @@ def main() -> None:
     parser.add_argument("--grid", type=int, default=11)
     parser.add_argument("--margin", type=float, default=0.5, help="a pass must beat pi(s) by this much")
     parser.add_argument("--replan-periods", default=None, help="comma-separated seconds: the re-planning sweep")
+    parser.add_argument("--input-inflations", default=None,
+                        help="comma-separated input_inflation values (propagated,observed): the inflation sweep")  # fmt: skip
     parser.add_argument("--json", default=None)
     parser.add_argument("--plot", default=None)
     args = parser.parse_args()
     periods = [float(p) for p in args.replan_periods.split(",")] if args.replan_periods else []
+    inflations = args.input_inflations.split(",") if args.input_inflations else []
     if args.episodes < 1 or args.grid < 3 or args.stride < 1:
         parser.error("--episodes and --stride must be at least 1, --grid at least 3")
     if args.algo in ("ddpg", "ddpg_control"):
@@ -217,7 +232,11 @@ def main() -> None:
         if args.plot:
             plot(plane, args.plot)
         if periods:
-            result["replan_sweep"] = replan_sweep(model, obs, world, args.grid, periods, args.margin)
+            result["replan_sweep"] = setting_sweep(model, obs, world, args.grid, "replan_period", periods, args.margin)
+        if inflations:
+            result["inflation_sweep"] = setting_sweep(
+                model, obs, world, args.grid, "input_inflation", inflations, args.margin
+            )
     else:
         result["states"] = 0
     text = json.dumps(result, indent=1)

@@ -239,23 +239,35 @@ def test_standing_goal_plane_and_its_verdicts():
     assert module.summarize({**base, "q": flat, "y": peak}, 2.5)["share_target_prefers_standing"] == 1.0  # margin
 
 
-def test_standing_replan_sweep_matches_the_models_own_target_and_restores_it():
-    """research/standing.py ``replan_sweep``: at the model's own re-planning period the swept target plane
-    is the plain one; another period gives another plane; the model's period and targets come back; an RP
-    model is refused."""
+def test_standing_setting_sweep_matches_the_models_own_target_and_restores_it():
+    """research/standing.py ``setting_sweep``: at the model's own re-planning period (input inflation) the
+    swept target plane is the plain one; another value gives another plane; the model's setting and targets
+    come back; a model the setting does not apply to is refused."""
     module = load_script("standing.py")
     model = IRP("MlpPolicy", exact_env(), prediction="irp", horizon=0.6, replan_period=0.2, learning_starts=10,
                 buffer_size=100, compile_targets=False)  # fmt: skip
     obs, world = load_script("action_gap.py").visited_worlds(model, "irp-obstacles-v0", EXACT, 3, 0.3, 0)
     plain = module.summarize(module.goal_plane(model, obs, world, 3), 0.5)["y"]
-    sweep = module.replan_sweep(model, obs, world, 3, [0.2, 0.6], 0.5)
+    sweep = module.setting_sweep(model, obs, world, 3, "replan_period", [0.2, 0.6], 0.5)
     assert sweep["0.2"] == pytest.approx(plain)
     assert sweep["0.6"]["value_at_pi_mean"] != pytest.approx(plain["value_at_pi_mean"])
     assert model.replan_period == 0.2 and model.replan_steps == 2
     assert module.summarize(module.goal_plane(model, obs, world, 3), 0.5)["y"] == pytest.approx(plain)
     rp = IRP("MlpPolicy", exact_env(), prediction="rp", horizon=0.6, learning_starts=10, buffer_size=100)
     with pytest.raises(ValueError, match="IRP or IRP"):
-        module.replan_sweep(rp, obs, world, 3, [0.2], 0.5)
+        module.setting_sweep(rp, obs, world, 3, "replan_period", [0.2], 0.5)
+    with pytest.raises(ValueError, match="IRP\\+UP"):
+        module.setting_sweep(model, obs, world, 3, "input_inflation", ["observed"], 0.5)
+    up_env = gym.make("irp-obstacles-v0", config={**EXACT, "uncertainty": True})
+    up = IRP("MlpPolicy", up_env, prediction="rp", uncertainty=True, horizon=0.6, learning_starts=10, buffer_size=100,
+             compile_targets=False)  # fmt: skip
+    obs, world = load_script("action_gap.py").visited_worlds(up, "irp-obstacles-v0", {**EXACT, "uncertainty": True},
+                                                             3, 0.3, 0)  # fmt: skip
+    plain = module.summarize(module.goal_plane(up, obs, world, 3), 0.5)["y"]
+    sweep = module.setting_sweep(up, obs, world, 3, "input_inflation", ["propagated", "observed"], 0.5)
+    assert sweep["propagated"] == pytest.approx(plain)
+    assert sweep["observed"]["value_at_pi_mean"] != pytest.approx(plain["value_at_pi_mean"])
+    assert up.input_inflation == "propagated" and not up.target_builder.observed_inputs
 
 
 def test_pass_feasible_census_sees_a_blocked_neighbour_lane():
@@ -287,6 +299,7 @@ def test_pass_feasible_census_sees_a_blocked_neighbour_lane():
     short = LatticePolicy(margin_s=0.0, margin_d=0.0, headway=0.0, tail=False)
     free = module.census(states[:3], spec, checker, short)
     assert free["pass_feasible"] == 1.0 and free["states_with_both"] >= 1
+    assert states[0]["action"].shape == (4,) and free["own_collides"] == 0.0  # the lattice's own plans are free
 
     blocked = []
     for w in states[:3]:
@@ -312,6 +325,7 @@ def test_pass_feasible_census_sees_a_blocked_neighbour_lane():
     huge = gym.make("irp-obstacles-v0", config={**EXACT, "uncertainty": True, "k_sigma": 1e3}).unwrapped.world_spec
     none = module.census(states[:3], huge, checker, short)
     assert none["pass_feasible"] == 0.0 and none["stay_feasible"] == 0.0
+    assert none["own_collides"] == 1.0
 
 
 def test_target_sweep_line_statistics():
