@@ -80,6 +80,8 @@ def test_zoo_configs_fair_and_complete():
                 "prediction_steps": 15,
                 "action": "control" if algo == "ddpg_control" else "goal",
                 "uncertainty": algo == "irp_up",
+                # IRP+UP's inflation (validation, fourth slice): UP-only keys, the others keep the env's
+                **({"k_sigma": 0.5, "static_speed": 0.5} if algo == "irp_up" else {}),
             }, (algo, env)
 
 

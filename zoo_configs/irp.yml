@@ -51,9 +51,10 @@ irp-obstacles-v0: &defaults
   # replan_period is left at the paper's choice (unset: pi' re-plans at every predicted policy step). On the
   # old scenarios that target was nearly affine in the action and IRP did not learn, with a 0.5-s period it
   # did (results/archive/investigation_log.md, sections 11 and 13). On the validation seeds of the current
-  # scenario 1 (3e4 steps, seeds 100-102) no period made IRP learn reliably: 0.6 s 20.0 % mean success
-  # (0 / 0 / 60), 1.2 s 15.6 % (6.7 / 0 / 40); IRP+UP 0 % in the paper's form, at 0.6 s and at 1.2 s
-  # (results/validation/period/README.md, third slice). `-params replan_period:0.6` sets one
+  # scenario 1 (3e4 steps, seeds 100-102) no period made IRP learn reliably: every step (the paper) 2.2 %
+  # mean success (6.7 / 0 / 0), 0.6 s 20.0 % (0 / 0 / 60), 1.2 s 15.6 % (6.7 / 0 / 40); IRP+UP at the env's
+  # 2 sigma 2.2 % (0 / 0 / 6.7) in the paper's form (1.3 % on seeds 100-104), 0 % at 0.6 s, at 1.2 s and at 3 s (the goal held for the
+  # horizon) (results/validation/period/README.md, third and fourth slices). `-params replan_period:0.6` sets one
   # clip the bootstrap value Q'(o_H') to [min_return, r_max / (1 - gamma)], the returns the reward pays (not in
   # the paper; IRP's default): two critics alone still let these model-based targets diverge
   # (results/archive/investigation_log.md, section 3). The baselines bootstrap at real next states with SB3's

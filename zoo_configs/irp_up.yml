@@ -51,11 +51,10 @@ irp-obstacles-v0: &defaults
   # replan_period is left at the paper's choice (unset: pi' re-plans at every predicted policy step). On the
   # old scenarios that target was nearly affine in the action and IRP did not learn, with a 0.5-s period it
   # did (results/archive/investigation_log.md, sections 11 and 13). On the validation seeds of the current
-  # scenario 1 (3e4 steps, seeds 100-102) no period made IRP learn reliably: 0.6 s 20.0 % mean success
-  # (0 / 0 / 60), 1.2 s 15.6 % (6.7 / 0 / 40); IRP+UP 0 % in the paper's form, at 0.6 s and at 1.2 s
-  # (results/validation/period/README.md, third slice). `-params replan_period:0.6` sets one
-  # (on seed 0, IRP+UP also needed a 1-sigma inflation, --env-kwargs "config:dict(k_sigma=1.0)"; seed 1
-  # confirmed it in lane change only: results/README.md, "A second seed")
+  # scenario 1 (3e4 steps, seeds 100-102) no period made IRP learn reliably: every step (the paper) 2.2 %
+  # mean success (6.7 / 0 / 0), 0.6 s 20.0 % (0 / 0 / 60), 1.2 s 15.6 % (6.7 / 0 / 40); IRP+UP at the env's
+  # 2 sigma 2.2 % (0 / 0 / 6.7) in the paper's form (1.3 % on seeds 100-104), 0 % at 0.6 s, at 1.2 s and at 3 s (the goal held for the
+  # horizon) (results/validation/period/README.md, third and fourth slices). `-params replan_period:0.6` sets one
   # clip the bootstrap value Q'(o_H') to [min_return, r_max / (1 - gamma)], the returns the reward pays (not in
   # the paper; IRP's default): two critics alone still let these model-based targets diverge
   # (results/archive/investigation_log.md, section 3). The baselines bootstrap at real next states with SB3's
@@ -78,6 +77,16 @@ irp-obstacles-v0: &defaults
       action: goal
       # uncertainty propagation: observed l, w are Minkowski-inflated (needed by IRP uncertainty=True)
       uncertainty: true
+      # the inflation: 0.5 standard deviations, parked cars (perceived slower than 0.5 m/s) without process
+      # noise (the paper leaves the confidence open; static_speed is ours). The env's defaults, 2 sigma and one
+      # model for all, are the paper-style check: it predicted a crash for 94 % of the decisions of an RP model
+      # that passes the parked cars of scenario 1 in 97 % of its episodes (0.5 sigma at rest: 3.7 %), and
+      # IRP+UP stood behind them (1.3 % mean success, 0 / 0 / 6.7 / 0 / 0 on seeds 100-104, 4 % collisions). With these
+      # two values 14.7 % (3.3 / 10 / 60 / 0 / 0, 2 % collisions; never worse per seed, paired t interval [-15, +42]) at 3e4 steps
+      # (results/validation/period/README.md, fourth slice; scenarios 2-4 not measured yet). The paper-style
+      # check: --env-kwargs "config:dict(k_sigma=2.0,static_speed=0.0)"
+      k_sigma: 0.5
+      static_speed: 0.5
   # the paper's curves: rolling means over the last 100 training episodes of reward per time step,
   # collision rate and success rate (rollout/*); --eval-freq adds the same from deterministic episodes
   callback:
