@@ -10,6 +10,7 @@ import torch as th
 gym = pytest.importorskip("gymnasium")
 pytest.importorskip("envs")
 
+from exact import EXACT as EXACT_PERCEPTION  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 
 from sb3_irp import IRP  # noqa: E402
@@ -19,15 +20,8 @@ from sb3_irp.irp.counterfactual import predicted_first_step, with_counterfactual
 from sb3_irp.irp.irp import world_features  # noqa: E402
 
 th.set_num_threads(1)
-ZERO = {"position": 0.0, "heading": 0.0, "velocity": 0.0}
-EXACT = {
-    "perfect_tracking": True,
-    "localization_noise": ZERO,
-    "detection_noise": ZERO,
-    "actuation_noise": {"acceleration": 0.0, "steering": 0.0},
-    # the parked cars close ahead, so that random goals hit them now and then
-    "obstacle_s_range": [12.0, 60.0],
-}
+# the parked cars close ahead, so that random goals hit them now and then
+EXACT = {**EXACT_PERCEPTION, "obstacle_s_range": [12.0, 60.0]}
 
 
 def exact_env():

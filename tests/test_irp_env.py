@@ -12,6 +12,7 @@ import torch as th
 envs = pytest.importorskip("envs")
 gym = pytest.importorskip("gymnasium")
 
+from exact import EXACT  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from world_reference import reference_observation  # noqa: E402
 
@@ -23,13 +24,6 @@ from sb3_irp.world import action_from_goal, goal_from_action  # noqa: E402
 from sb3_irp.world.layout import EGO_D, EGO_S, G_T, OTH_D, OTH_S  # noqa: E402
 
 th.set_num_threads(1)
-ZERO = {"position": 0.0, "heading": 0.0, "velocity": 0.0}
-EXACT = {
-    "perfect_tracking": True,
-    "localization_noise": ZERO,
-    "detection_noise": ZERO,
-    "actuation_noise": {"acceleration": 0.0, "steering": 0.0},
-}
 
 
 def exact_env(**config):

@@ -16,6 +16,8 @@ import torch as th
 gym = pytest.importorskip("gymnasium")
 envs = pytest.importorskip("envs")
 
+from exact import EXACT  # noqa: E402
+
 from sb3_irp import IRP  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,12 +29,6 @@ RESEARCH = (
     "standing.py",
     "pass_feasible.py",
 )
-EXACT = {
-    "perfect_tracking": True,
-    "localization_noise": {"position": 0.0, "heading": 0.0, "velocity": 0.0},
-    "detection_noise": {"position": 0.0, "heading": 0.0, "velocity": 0.0},
-    "actuation_noise": {"acceleration": 0.0, "steering": 0.0},
-}
 
 
 def load_script(name: str):
