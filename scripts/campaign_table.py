@@ -2,7 +2,8 @@
 """Table 1 and Figure 5 of a campaign from its cell files alone: ``OUT/table1.md``, ``OUT/fig5.png``, ``OUT/profile.png``.
 
 Reads ``OUT/cells/<method>/<env>/seed<k>.json`` (written by ``python -m sb3_irp.campaign run``) and, for the grid
-of a partial campaign, ``OUT/campaign.json``. Per scenario and method, over the training seeds of the final
+of a partial campaign, ``OUT/grids/*.json`` (one per campaign file run into ``OUT``; the expected cells are their
+union). Per scenario and method, over the training seeds of the final
 models' evaluations (success rate, collision rate, average reward per time step on the campaign's episodes):
 
 * the mean and the IQM (interquartile mean: the mean of the middle 50 % of the seeds, rliable's
@@ -73,18 +74,22 @@ def load_cells(out: Path) -> tuple[list[dict[str, Any]], list[str]]:
 
 
 def expected_grid(out: Path, results: list[dict[str, Any]]) -> tuple[list[str], list[str], dict[tuple[str, str], int]]:
-    """Methods, scenarios and expected seeds per (method, env): from ``campaign.json``, else what the files show."""
-    info = None
-    if (out / "campaign.json").is_file():
+    """Methods, scenarios and expected seeds per (method, env): the union of the grids in ``OUT/grids/`` (the
+    largest grid first, so that its method order leads; unreadable grid files are skipped), else what the
+    files show."""
+    grids = []
+    for path in sorted((out / "grids").glob("*.json")):
         try:
-            info = json.loads((out / "campaign.json").read_text(encoding="utf-8"))
+            grids.append(json.loads(path.read_text(encoding="utf-8")))
         except ValueError:
-            info = None
+            print(f"[table] skipped unreadable grid {path}", file=sys.stderr)
+    grids.sort(key=lambda info: -len(info["cells"]))
     expected: dict[tuple[str, str], int] = {}
-    if info is not None:
-        methods, envs = list(info["methods"]), list(info["scenarios"])
-        for cell in info["cells"]:
-            expected[(cell["method"], cell["env"])] = expected.get((cell["method"], cell["env"]), 0) + 1
+    if grids:
+        methods = list(dict.fromkeys(m for info in grids for m in info["methods"]))
+        envs = list(dict.fromkeys(e for info in grids for e in info["scenarios"]))
+        for method, env, _ in {(c["method"], c["env"], c["seed"]) for info in grids for c in info["cells"]}:
+            expected[(method, env)] = expected.get((method, env), 0) + 1
     else:
         methods = ordered({r["cell"]["method"] for r in results}, ZOO_ALGOS)
         envs = ordered({r["cell"]["env"] for r in results}, SCENARIOS)

@@ -317,7 +317,8 @@ def _synthetic(out: Path) -> None:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(json.dumps(data))
     info = {"methods": methods, "scenarios": envs, "seeds": seeds, "cells": cells}
-    (out / "campaign.json").write_text(json.dumps(info))
+    (out / "grids").mkdir()
+    (out / "grids" / "synthetic.json").write_text(json.dumps(info))
     (out / "cells" / "irp" / ENV / "seed9.json").write_text("{not json")
 
 
@@ -355,3 +356,27 @@ def test_reference_campaign_cells_are_the_paper_campaigns_reference_cells():
     paper_cells = {c.id: c.hash for c in expand_cells(paper) if c.method in policies}
     reference_cells = {c.id: c.hash for c in expand_cells(reference)}
     assert len(reference_cells) == 16 and reference_cells == paper_cells
+
+
+def test_campaigns_sharing_an_output_keep_their_grids_and_the_table_expects_the_union(tmp_path):
+    """Two campaign files into one folder (a reference-only file and a full one, as ``reference.yml`` and
+    ``paper.yml``): each writes its own grid file, rewriting one does not drop the other, and the table's
+    expected cells are the union (a cell in both counts once)."""
+    from sb3_irp.campaign.runner import write_campaign_info
+
+    spec = importlib.util.spec_from_file_location("campaign_table", REPO / "scripts" / "campaign_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    methods = {"ddpg": {"algo": "ddpg"}, "lattice": {"policy": "lattice"}}
+    full = load_campaign(write_campaign(tmp_path / "full.yml", "out", methods=methods, seeds=[0, 1]))
+    ref = load_campaign(write_campaign(tmp_path / "ref.yml", "out", methods={"lattice": {"policy": "lattice"}},
+                                       scenarios=[ENV, "irp-traffic-v0"]))  # fmt: skip
+    write_campaign_info(full, expand_cells(full))
+    write_campaign_info(ref, expand_cells(ref))
+    out = tmp_path / "out"
+    assert sorted(p.name for p in (out / "grids").glob("*.json")) == ["full.json", "ref.json"]
+    methods_seen, envs, expected = table.expected_grid(out, [])
+    assert methods_seen == ["ddpg", "lattice"] and envs == [ENV, "irp-traffic-v0"]
+    assert expected == {("ddpg", ENV): 2, ("lattice", ENV): 1, ("lattice", "irp-traffic-v0"): 1}
+    write_campaign_info(full, expand_cells(full))  # a later run of the full campaign keeps the reference grid
+    assert table.expected_grid(out, [])[2] == expected

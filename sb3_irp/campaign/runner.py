@@ -50,6 +50,8 @@ from sb3_irp.common.io import atomic_write, write_text
 
 #: a progress file not refreshed for this long belongs to a cell that is no longer running
 PROGRESS_STALE_S = 60.0
+#: ``OUT/grids/``: one grid file per campaign file written into ``OUT``
+GRIDS = "grids"
 
 
 def git_commit() -> str:
@@ -85,7 +87,11 @@ def estimate_s(cell: Cell, durations: dict[str, list[float]], kinds: dict[str, s
 
 
 def write_campaign_info(campaign: Campaign, cells: list[Cell]) -> None:
-    """``OUT/campaign.json`` (the grid, for the table script on a partial campaign) and ``OUT/.gitignore``."""
+    """``OUT/grids/<campaign file stem>.json`` (the grid, for the table script on a partial campaign) and
+    ``OUT/.gitignore``.
+
+    One grid file per campaign file: campaigns that share an output folder (``reference.yml`` holds rows of
+    ``paper.yml``) each keep their own grid, and the table expects the union of them."""
     out = campaign.output
     out.mkdir(parents=True, exist_ok=True)
     info = {
@@ -97,7 +103,8 @@ def write_campaign_info(campaign: Campaign, cells: list[Cell]) -> None:
         "evaluation": {"episodes": campaign.eval_episodes, "seed": campaign.eval_seed},
         "cells": [{"method": c.method, "env": c.env, "seed": c.seed, "hash": c.hash} for c in cells],
     }
-    write_text(out / "campaign.json", json.dumps(info, indent=2))
+    (out / GRIDS).mkdir(exist_ok=True)
+    write_text(out / GRIDS / f"{campaign.path.stem}.json", json.dumps(info, indent=2))
     if not (out / ".gitignore").exists():
         ignore = "# training runs and live progress of the campaign runner: not results\nscratch/\nprogress/\n"
         write_text(out / ".gitignore", ignore)
