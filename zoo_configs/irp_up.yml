@@ -83,7 +83,9 @@ irp-obstacles-v0: &defaults
       # that passes the parked cars of scenario 1 in 97 % of its episodes (0.5 sigma at rest: 3.7 %), and
       # IRP+UP stood behind them (1.3 % mean success, 0 / 0 / 6.7 / 0 / 0 on seeds 100-104, 4 % collisions). With these
       # two values 14.7 % (3.3 / 10 / 60 / 0 / 0, 2 % collisions; never worse per seed, paired t interval [-15, +42]) at 3e4 steps
-      # (results/validation/period/README.md, fourth slice; scenarios 2-4 not measured yet). The paper-style
+      # (results/validation/period/README.md, fourth slice). Where the others move it is not better (fifth slice,
+      # seeds 100-102, against 2 sigma): traffic 2.2 / 0 % success, 11.1 / 6.7 % collisions; lane change 10.0 / 12.2 %,
+      # 14.4 / 14.4 %; overtaking 0 % with 15.6 % collisions (2 sigma not run there). The paper-style
       # check: --env-kwargs "config:dict(k_sigma=2.0,static_speed=0.0)"
       k_sigma: 0.5
       static_speed: 0.5
