@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.noise import ActionNoise, NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
+from sb3_irp.common.validation import check_choice
 from sb3_irp.zoo import ZooError
 
 NOISE_KINDS = ("normal", "ou")
@@ -38,8 +39,7 @@ NOISE_TAU_KEY = "noise_tau"
 def exploration_noise(kind: str, std: float, tau: float, dt: float, n_actions: int = 4) -> ActionNoise:
     """``normal``: i.i.d. ``N(0, std^2)`` per policy step; ``ou``: stationary std ``std``, correlation
     time ``tau`` seconds at the policy step ``dt`` seconds (``tau > dt``)."""
-    if kind not in NOISE_KINDS:
-        raise ValueError(f"noise kind must be one of {NOISE_KINDS}, got {kind!r}")
+    check_choice("noise kind", kind, NOISE_KINDS)
     if not (np.isfinite(std) and std >= 0):
         raise ValueError(f"noise std must be a finite number >= 0, got {std!r}")
     if kind == "normal":

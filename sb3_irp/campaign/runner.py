@@ -93,7 +93,6 @@ def write_campaign_info(campaign: Campaign, cells: list[Cell]) -> None:
     One grid file per campaign file: campaigns that share an output folder (``reference.yml`` holds rows of
     ``paper.yml``) each keep their own grid, and the table expects the union of them."""
     out = campaign.output
-    out.mkdir(parents=True, exist_ok=True)
     info = {
         "campaign": str(campaign.path),
         "methods": {m.name: ({"algo": m.algo} if m.trained else {"policy": m.policy}) for m in campaign.methods},
@@ -103,7 +102,7 @@ def write_campaign_info(campaign: Campaign, cells: list[Cell]) -> None:
         "evaluation": {"episodes": campaign.eval_episodes, "seed": campaign.eval_seed},
         "cells": [{"method": c.method, "env": c.env, "seed": c.seed, "hash": c.hash} for c in cells],
     }
-    (out / GRIDS).mkdir(exist_ok=True)
+    (out / GRIDS).mkdir(parents=True, exist_ok=True)
     write_text(out / GRIDS / f"{campaign.path.stem}.json", json.dumps(info, indent=2))
     if not (out / ".gitignore").exists():
         ignore = "# training runs and live progress of the campaign runner: not results\nscratch/\nprogress/\n"

@@ -33,6 +33,13 @@ def check_count(name: str, value: Any) -> int:
     return int(value)
 
 
+def check_choice(name: str, value: Any, choices: tuple) -> Any:
+    """One of ``choices`` (a setting that names a variant: ``prediction``, ``rollout_dtype``, ...)."""
+    if value not in choices:
+        raise InputError(f"{name} must be one of {choices}, got {value!r}")
+    return value
+
+
 def check_seconds(name: str, value: Any) -> float:
     """A finite positive duration in seconds given as a number (``"3"`` or ``None`` is refused)."""
     if not is_real(value) or not math.isfinite(float(value)) or float(value) <= 0:

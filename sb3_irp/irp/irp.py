@@ -24,7 +24,13 @@ from torch.nn import functional as F
 
 from sb3_irp.common import saving
 from sb3_irp.common.errors import InputError
-from sb3_irp.common.validation import check_batch_fits, check_count, check_off_policy_args, check_seconds
+from sb3_irp.common.validation import (
+    check_batch_fits,
+    check_choice,
+    check_count,
+    check_off_policy_args,
+    check_seconds,
+)
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
 from sb3_irp.irp.counterfactual import with_counterfactual_actions
 from sb3_irp.irp.targets import (
@@ -186,8 +192,7 @@ class IRP(DDPG):
         check_count("bootstrap_candidates", bootstrap_candidates)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
-        if input_inflation not in INPUT_INFLATIONS:
-            raise ValueError(f"input_inflation must be one of {INPUT_INFLATIONS}, got {input_inflation!r}")
+        check_choice("input_inflation", input_inflation, INPUT_INFLATIONS)
         super().__init__(
             policy=policy,
             env=env,
@@ -252,8 +257,7 @@ class IRP(DDPG):
         raise ValueError("IRP needs an env (exposing `world_spec`) or a saved world_spec to build its targets")
 
     def _check_config(self, spec: WorldSpec) -> None:
-        if self.prediction not in PREDICTIONS:
-            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {self.prediction!r}")
+        check_choice("prediction", self.prediction, PREDICTIONS)
         if not isinstance(self.uncertainty, (bool, np.bool_)):
             raise ValueError(f"uncertainty must be a bool, got {self.uncertainty!r}")
         self.horizon_steps = horizon_steps_from_seconds(self.horizon, spec)

@@ -58,7 +58,7 @@ from typing import NamedTuple
 import numpy as np
 import torch as th
 
-from sb3_irp.common.validation import check_count
+from sb3_irp.common.validation import check_choice, check_count
 from sb3_irp.irp.compiled import CompiledOrEager, SeenSignatures
 from sb3_irp.world import (
     advance,
@@ -187,8 +187,7 @@ class TargetBuilder:
         bootstrap_candidates: int = 0,
         input_inflation: str = "propagated",
     ):
-        if prediction not in PREDICTIONS:
-            raise ValueError(f"prediction must be one of {PREDICTIONS}, got {prediction!r}")
+        check_choice("prediction", prediction, PREDICTIONS)
         if not 1 <= int(horizon_steps) <= spec.prediction_steps:
             raise ValueError(f"horizon_steps must be in [1, {spec.prediction_steps}], got {horizon_steps}")
         self.spec = spec
@@ -212,8 +211,7 @@ class TargetBuilder:
         if self.value_min is not None and self.value_max is not None and self.value_min > self.value_max:
             raise ValueError(f"value_min ({value_min}) must not exceed value_max ({value_max})")
         self.bootstrap_candidates = check_count("bootstrap_candidates", bootstrap_candidates)
-        if input_inflation not in INPUT_INFLATIONS:
-            raise ValueError(f"input_inflation must be one of {INPUT_INFLATIONS}, got {input_inflation!r}")
+        check_choice("input_inflation", input_inflation, INPUT_INFLATIONS)
         if input_inflation != "propagated" and not self.uncertainty:
             raise ValueError(f"input_inflation={input_inflation!r} needs uncertainty propagation (uncertainty=True)")
         self.input_inflation = input_inflation
@@ -237,8 +235,7 @@ class TargetBuilder:
         self._ego_cov_steps = [c.clone() for c in self.ego_cov]
         self._ego_cov0 = self.ego_cov[0].clone()  # the inputs' ego inflation under input_inflation="observed"
         self.compile = bool(compile)
-        if rollout_dtype not in ROLLOUT_DTYPES:
-            raise ValueError(f"rollout_dtype must be one of {ROLLOUT_DTYPES}, got {rollout_dtype!r}")
+        check_choice("rollout_dtype", rollout_dtype, ROLLOUT_DTYPES)
         self.rollout_dtype = rollout_dtype
         # offsets (k + 1 - j) dt along the plan made at step j, as 0-d tensors (no recompilation per value)
         self._taus = [th.tensor((i + 1) * spec.dt, dtype=dtype, device=self.device) for i in range(self.replan_steps)]
