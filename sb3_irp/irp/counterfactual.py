@@ -38,19 +38,19 @@ def predicted_first_step(
     return r, collided | offroad
 
 
-def with_counterfactual_actions(samples: WorldReplayBufferSamples, m: int, spec: WorldSpec) -> WorldReplayBufferSamples:
-    """``samples`` followed by ``m`` copies of each transition's world with actions drawn uniformly in
-    ``[-1, 1]^4`` and the first reward and termination of :func:`predicted_first_step`: ``(1 + m) B`` rows,
-    the stored ones first (unchanged)."""
-    if m < 1:
-        return samples
+def rows_at_actions(samples: WorldReplayBufferSamples, actions: th.Tensor, spec: WorldSpec) -> WorldReplayBufferSamples:
+    """The stored worlds of ``samples`` (``B`` rows) at ``actions [K * B, 4]`` (copy-major: row ``j * B + i``
+    is world ``i`` at ``actions[j * B + i]``), each with the first reward and termination of
+    :func:`predicted_first_step`: ``K * B`` rows, as the env would have paid them for those actions."""
     b = samples.actions.shape[0]
-    rep = lambda x: x.repeat(m, *([1] * (x.dim() - 1)))  # noqa: E731  [m * B, ...], copy-major
-    actions = th.rand((m * b, samples.actions.shape[1]), device=samples.actions.device)
-    actions = (2.0 * actions - 1.0).to(samples.actions.dtype)
+    if actions.shape[0] % b:
+        raise ValueError(f"{actions.shape[0]} actions for {b} worlds: need a multiple")
+    k = actions.shape[0] // b
+    rep = lambda x: x.repeat(k, *([1] * (x.dim() - 1)))  # noqa: E731  [k * B, ...], copy-major
+    actions = actions.to(samples.actions.dtype)
     ego, others, mask, road = (rep(x) for x in (samples.ego, samples.others, samples.mask, samples.road))
     r0, done = predicted_first_step(ego, others, mask, road, actions, spec)
-    extra = WorldReplayBufferSamples(
+    return WorldReplayBufferSamples(
         rep(samples.observations),
         actions,
         rep(samples.next_observations),
@@ -62,4 +62,19 @@ def with_counterfactual_actions(samples: WorldReplayBufferSamples, m: int, spec:
         mask,
         road,
     )
+
+
+def uniform_actions(n: int, like: th.Tensor) -> th.Tensor:
+    """``n`` actions drawn uniformly in ``[-1, 1]^A`` (``A``, dtype and device of ``like [B, A]``)."""
+    actions = th.rand((n, like.shape[1]), device=like.device)
+    return (2.0 * actions - 1.0).to(like.dtype)
+
+
+def with_counterfactual_actions(samples: WorldReplayBufferSamples, m: int, spec: WorldSpec) -> WorldReplayBufferSamples:
+    """``samples`` followed by ``m`` copies of each transition's world with actions drawn uniformly in
+    ``[-1, 1]^4`` and the first reward and termination of :func:`predicted_first_step`: ``(1 + m) B`` rows,
+    the stored ones first (unchanged)."""
+    if m < 1:
+        return samples
+    extra = rows_at_actions(samples, uniform_actions(m * samples.actions.shape[0], samples.actions), spec)
     return WorldReplayBufferSamples(*(None if a is None else th.cat([a, x], dim=0) for a, x in zip(samples, extra)))

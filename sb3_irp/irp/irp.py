@@ -29,10 +29,12 @@ from sb3_irp.common.validation import (
     check_choice,
     check_count,
     check_off_policy_args,
+    check_positive,
     check_seconds,
 )
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
-from sb3_irp.irp.counterfactual import with_counterfactual_actions
+from sb3_irp.irp.counterfactual import rows_at_actions, uniform_actions, with_counterfactual_actions
+from sb3_irp.irp.guidance import best_candidates, guidance_loss
 from sb3_irp.irp.targets import (
     INPUT_INFLATIONS,
     PREDICTIONS,
@@ -127,6 +129,10 @@ class IRP(DDPG):
         ``Q'(o_H', pi'(o_H'))`` and ``Q'`` at ``M`` uniform actions (a greedy bootstrap, as in Q-learning over
         sampled actions); ``0`` (default) is the paper's ``pi'`` alone (:class:`~sb3_irp.irp.targets.TargetBuilder`).
         Not in the paper.
+    :param guide_candidates: ``M``: every actor update also regresses the actor toward the best of its own
+        action and ``M`` uniform actions under the world-model target, weighted by the target's gain over its
+        own (:mod:`sb3_irp.irp.guidance`). ``0`` (default) is DDPG's actor update. Not in the paper.
+    :param guide_weight: ``w`` of that regression, per unit of return (only with ``guide_candidates > 0``)
     :param input_inflation: UP only: the boxes in the networks' inputs ``o_k`` at predicted steps.
         ``"propagated"`` (default, the paper's Algorithm 1) inflates them with the propagated covariance
         ``Sigma_k``, as the collision checks do; ``"observed"`` keeps the step-0 inflation ``Sigma_0`` that
@@ -169,6 +175,8 @@ class IRP(DDPG):
         clip_bootstrap: bool = True,
         counterfactual_actions: int = 0,
         bootstrap_candidates: int = 0,
+        guide_candidates: int = 0,
+        guide_weight: float = 1.0,
         input_inflation: str = "propagated",
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -190,6 +198,8 @@ class IRP(DDPG):
         check_seconds("horizon", horizon)
         check_count("counterfactual_actions", counterfactual_actions)
         check_count("bootstrap_candidates", bootstrap_candidates)
+        check_count("guide_candidates", guide_candidates)
+        check_positive("guide_weight", guide_weight)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
         check_choice("input_inflation", input_inflation, INPUT_INFLATIONS)
@@ -224,6 +234,8 @@ class IRP(DDPG):
         self.clip_bootstrap = clip_bootstrap
         self.counterfactual_actions = int(counterfactual_actions)
         self.bootstrap_candidates = int(bootstrap_candidates)
+        self.guide_candidates = int(guide_candidates)
+        self.guide_weight = float(guide_weight)
         self.input_inflation = input_inflation
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
@@ -524,6 +536,7 @@ class IRP(DDPG):
         actor_losses, critic_losses = [], []
         target_means, target_maxes, target_mins, predicted_means = [], [], [], []
         collision_fracs, offroad_fracs, clipped_fracs = [], [], []
+        guide_gaps, guide_moved = [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
@@ -545,7 +558,13 @@ class IRP(DDPG):
             self.critic.optimizer.step()
 
             if self._n_updates % self.policy_delay == 0:
-                actor_loss = -self.critic.q1_forward(replay_data.observations, self.actor(replay_data.observations)).mean()
+                pi = self.actor(replay_data.observations)
+                actor_loss = -self.critic.q1_forward(replay_data.observations, pi).mean()
+                if self.guide_candidates > 0:
+                    a_star, gap = self._guide(replay_data)
+                    actor_loss = actor_loss + self.guide_weight * guidance_loss(pi, a_star, gap)
+                    guide_gaps.append(gap.mean().item())
+                    guide_moved.append((gap > 0).float().mean().item())
                 actor_losses.append(actor_loss.item())
 
                 self.actor.optimizer.zero_grad()
@@ -580,6 +599,20 @@ class IRP(DDPG):
         self.logger.record("train/predicted_offroad_frac", np.mean(offroad_fracs))
         if self.clip_bootstrap:
             self.logger.record("train/bootstrap_clipped_frac", np.mean(clipped_fracs))
+        if guide_gaps:
+            self.logger.record("train/guide_gap_mean", np.mean(guide_gaps))
+            self.logger.record("train/guide_improved_frac", np.mean(guide_moved))
+
+    @th.no_grad()
+    def _guide(self, samples: WorldReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
+        """``(a_star [B, 4], gap [B])`` of :mod:`sb3_irp.irp.guidance`: the best of ``pi(s)`` and
+        ``guide_candidates`` uniform actions under this model's target, and its gain over ``pi(s)``."""
+        b = samples.actions.shape[0]
+        own = self.actor(samples.observations)
+        candidates = th.cat([own, uniform_actions(self.guide_candidates * b, own)], dim=0)
+        rows = rows_at_actions(samples, candidates, self._world_spec)
+        y = self._target_builder(rows, self.actor_target, self.critic_target).target.reshape(-1, b)
+        return best_candidates(y, candidates.reshape(y.shape[0], b, -1))
 
     def _warn_if_diverging(self, target_max: float, target_min: float) -> None:
         """Warn (once per model) when a critic target leaves the returns the reward can pay by more than

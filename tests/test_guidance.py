@@ -1,0 +1,100 @@
+"""The search-guided actor (sb3_irp.irp.guidance): the best candidate and its gap against a loop over
+candidates, IRP's candidate targets against one target call per candidate, and the option's plumbing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+gym = pytest.importorskip("gymnasium")
+pytest.importorskip("envs")
+
+from exact import EXACT as EXACT_PERCEPTION  # noqa: E402
+from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
+
+from sb3_irp import IRP  # noqa: E402
+from sb3_irp.common.errors import InputError  # noqa: E402
+from sb3_irp.irp.counterfactual import rows_at_actions, uniform_actions  # noqa: E402
+from sb3_irp.irp.guidance import best_candidates, guidance_loss  # noqa: E402
+
+th.set_num_threads(1)
+EXACT = {**EXACT_PERCEPTION, "obstacle_s_range": [12.0, 60.0]}
+
+
+def exact_env():
+    return gym.make("irp-obstacles-v0", config=EXACT)
+
+
+def test_best_candidates_is_the_loop_over_candidates():
+    gen = th.Generator().manual_seed(0)
+    k, b = 5, 40
+    y = th.randn(k, b, generator=gen)
+    y[:, :7] = th.linspace(1.0, 0.0, k)[:, None]  # the actor's own action is the best for these states
+    actions = th.rand(k, b, 4, generator=gen) * 2 - 1
+    a_star, gap = best_candidates(y, actions)
+    for i in range(b):
+        j = max(range(k), key=lambda c: float(y[c, i]))
+        assert th.equal(a_star[i], actions[j, i])
+        assert float(gap[i]) == pytest.approx(float(y[j, i] - y[0, i]))
+    assert bool((gap >= 0).all()) and bool((gap[:7] == 0).all()) and bool((gap[7:] > 0).any())
+    with pytest.raises(ValueError, match="must be"):
+        best_candidates(y, actions[:, :-1])
+
+
+def test_guidance_loss_pulls_only_where_a_candidate_is_better():
+    pi = th.tensor([[0.0, 0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5]], requires_grad=True)
+    a_star = th.tensor([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]])
+    gap = th.tensor([2.0, 0.0])
+    loss = guidance_loss(pi, a_star, gap)
+    assert float(loss.detach()) == pytest.approx(2.0 * 1.0 / 2)
+    loss.backward()
+    np.testing.assert_allclose(pi.grad.numpy(), [[-2.0, 0, 0, 0], [0, 0, 0, 0]])  # d/dpi gap ||pi - a*||^2 / B
+
+
+@pytest.mark.parametrize("prediction", ["rp", "irp"])
+def test_irp_guide_scores_every_candidate_with_its_own_target(prediction):
+    """``IRP._guide`` on a replay batch: its best action and gap are those of one target call per
+    candidate (the actor's own action and the uniform draws, reproduced from the same seed)."""
+    m = 3
+    model = IRP(
+        "MlpPolicy", make_vec_env(exact_env, 1), prediction=prediction, batch_size=16, learning_starts=20,
+        buffer_size=200, compile_targets=False, guide_candidates=m, seed=0,
+    )  # fmt: skip
+    model.learn(40)
+    samples = model.replay_buffer.sample(12)
+    th.manual_seed(7)
+    a_star, gap = model._guide(samples)
+    th.manual_seed(7)
+    def target(actions):
+        rows = rows_at_actions(samples, actions, model.world_spec)
+        return model.target_builder(rows, model.actor_target, model.critic_target)
+
+    with th.no_grad():
+        own = model.actor(samples.observations)
+        candidates = [own, *uniform_actions(m * 12, own).reshape(m, 12, 4)]
+        y = th.stack([target(c).target[:, 0] for c in candidates])
+    best = y.argmax(0)
+    for i in range(12):
+        assert th.allclose(a_star[i], candidates[int(best[i])][i])
+    th.testing.assert_close(gap, y.max(0).values - y[0], atol=1e-5, rtol=1e-5)
+    assert bool((gap > 0).any())  # some uniform draw beats the untrained actor somewhere
+
+
+def test_irp_guide_option_trains_logs_saves_and_checks(tmp_path):
+    model = IRP(
+        "MlpPolicy", make_vec_env(exact_env, 1), prediction="rp", batch_size=16, learning_starts=20,
+        buffer_size=200, compile_targets=False, guide_candidates=2, guide_weight=0.5, seed=0,
+    )  # fmt: skip
+    model.learn(30)
+    model.train(gradient_steps=2, batch_size=16)  # records into the logger; learn() dumps at its end
+    logged = model.logger.name_to_value
+    assert logged["train/guide_gap_mean"] >= 0 and 0 <= logged["train/guide_improved_frac"] <= 1
+    before = model.actor(th.zeros(1, model.observation_space.shape[0]))
+    model.save(tmp_path / "m.zip")
+    loaded = IRP.load(tmp_path / "m.zip")
+    assert (loaded.guide_candidates, loaded.guide_weight) == (2, 0.5)
+    th.testing.assert_close(loaded.actor(th.zeros(1, model.observation_space.shape[0])), before)
+    for key, bad in (("guide_candidates", -1), ("guide_candidates", 1.5), ("guide_weight", 0.0), ("guide_weight", "1")):
+        with pytest.raises(InputError, match=key):
+            IRP("MlpPolicy", make_vec_env(exact_env, 1), **{key: bad})
