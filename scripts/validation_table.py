@@ -15,6 +15,9 @@ Reads ``<study>/<label>/<env>/seed<k>.json`` (``sb3_irp.evaluate`` on the valida
   ``rollout/success_rate`` of :class:`sb3_irp.callbacks.EpisodeMetricsCallback`) against **driving hours**
   (env steps / policy frequency: a 5-Hz step drives 0.2 s), mean over seeds with the min-max band.
 
+``--figure NAME LABEL...`` (repeatable) also draws ``<study>/NAME.png`` with those labels only (the full
+figure holds every label of the study).
+
 ``--export-curves LOGS`` first reads the TensorBoard runs under ``LOGS/<label>/tensorboard`` and writes
 ``<study>/<label>/<env>/seed<k>_curve.csv`` (env steps, driving hours, reward per step, collision and
 success rate), small files that are committed so that the figure needs no TensorBoard folder.
@@ -163,7 +166,9 @@ def export_curves(study: Path, logs: Path, runs: dict) -> int:
     return written
 
 
-def plot_curves(study: Path, path: Path) -> bool:
+def plot_curves(study: Path, path: Path, labels: list[str] | None = None) -> list[str]:
+    """Draw the training success curves of ``labels`` (all labels with curves when ``None``) to ``path``, one
+    panel per scenario with its legend below it; return the labels drawn (none: nothing written)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -171,13 +176,18 @@ def plot_curves(study: Path, path: Path) -> bool:
 
     curves: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = defaultdict(list)
     for f in sorted(study.glob("*/*/seed*_curve.csv")):
+        label = f.parent.parent.name
+        if labels is not None and label not in labels:
+            continue
         data = np.genfromtxt(f, delimiter=",", names=True)
         if data.size > 1:
-            curves[(f.parent.parent.name, f.parent.name)].append((data["driving_hours"], data["success_rate"]))
+            curves[(label, f.parent.name)].append((data["driving_hours"], data["success_rate"]))
     if not curves:
-        return False
+        return []
     envs = sorted({env for _, env in curves})
-    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6), squeeze=False)
+    most = max(sum(e == env for _, e in curves) for env in envs)
+    rows_of_legend = math.ceil(most / 2)
+    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6 + 0.2 * rows_of_legend), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
         for (label, e), runs in sorted(curves.items()):
             if e != env:
@@ -192,16 +202,25 @@ def plot_curves(study: Path, path: Path) -> bool:
         ax.set_ylabel("training success rate (last 100 episodes)")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        # below the panel, so that many labels never cover the curves
+        ax.legend(fontsize=7, ncol=2, loc="upper center", bbox_to_anchor=(0.5, -0.2), frameon=False)
     fig.tight_layout()
     save_figure(fig, path)
-    return True
+    return sorted({label for label, _ in curves})
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("study", type=Path)
     parser.add_argument("--export-curves", type=Path, default=None, metavar="LOGS")
+    parser.add_argument(
+        "--figure",
+        nargs="+",
+        action="append",
+        default=[],
+        metavar=("NAME", "LABEL"),
+        help="also draw <study>/NAME.png with the curves of the given labels only (repeatable)",
+    )
     args = parser.parse_args(argv)
     if not args.study.is_dir():
         print(f"validation_table: no such folder: {args.study}", file=sys.stderr)
@@ -218,9 +237,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     write_text(args.study / "table.md", markdown(table))
     write_text(args.study / "table.csv", csv_text(table))
+    known = {r["label"] for r in table}
+    for name, *labels in args.figure:
+        unknown = sorted(set(labels) - known)
+        if not labels or unknown:
+            print(f"validation_table: --figure {name} needs labels of {args.study}, unknown: {unknown}", file=sys.stderr)
+            return 2
     drew = plot_curves(args.study, args.study / "curves.png")
+    figures = [f"{name}.png" for name, *labels in args.figure if plot_curves(args.study, args.study / f"{name}.png", labels)]
     print(markdown(table))
-    print(f"wrote {args.study / 'table.md'}, table.csv" + (", curves.png" if drew else " (no curves)"))
+    print(f"wrote {args.study / 'table.md'}, table.csv" + (", curves.png" if drew else " (no curves)"), *figures, sep=", ")
     return 0
 
 

@@ -43,7 +43,10 @@ def test_means_intervals_and_outputs(tmp_path):
     for seed, success in zip((100, 101, 102), (0.5, 0.7, 0.9), strict=True):
         write_cell(study, "rp5", "irp-obstacles-v0", seed, success, 600.0, 5)
     write_cell(study, "rp10", "irp-obstacles-v0", 100, 0.2, 1200.0, 10)
-    assert vt.main([str(study)]) == 0
+    assert vt.main([str(study), "--figure", "only5", "rp5"]) == 0
+    assert vt.plot_curves(study, tmp_path / "one.png", ["rp10"]) == ["rp10"]
+    assert vt.plot_curves(study, tmp_path / "none.png", ["nope"]) == [] and not (tmp_path / "none.png").exists()
+    assert (study / "only5.png").stat().st_size > 0
     table = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study))}
     r5 = table["rp5"]
     assert r5["seeds"] == 3 and r5["success_rate"] == pytest.approx(0.7)
@@ -61,3 +64,7 @@ def test_missing_folder_is_a_one_line_error(tmp_path, capsys):
     vt = load_script()
     assert vt.main([str(tmp_path / "nope")]) == 2
     assert "no such folder" in capsys.readouterr().err
+    study = tmp_path / "study"
+    write_cell(study, "rp5", "irp-obstacles-v0", 100, 0.5, 600.0, 5)
+    assert vt.main([str(study), "--figure", "f", "rp5", "typo"]) == 2
+    assert "unknown: ['typo']" in capsys.readouterr().err and not (study / "f.png").exists()
