@@ -66,6 +66,7 @@ def test_irp_guide_scores_every_candidate_with_its_own_target(prediction):
     th.manual_seed(7)
     a_star, gap = model._guide(samples)
     th.manual_seed(7)
+
     def target(actions):
         rows = rows_at_actions(samples, actions, model.world_spec)
         return model.target_builder(rows, model.actor_target, model.critic_target)

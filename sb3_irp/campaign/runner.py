@@ -459,8 +459,9 @@ def run_campaign(
     report.not_started = [c.id for c in todo]
     if todo:
         echo(f"[campaign] --max-hours {max_hours}: {len(todo)} cell(s) not started (they would not finish in time)")
-    echo(f"[campaign] {report.done}/{report.total} cells done ({len(report.finished)} in this run, "
-         f"{len(report.failed)} failed)")
+    echo(
+        f"[campaign] {report.done}/{report.total} cells done ({len(report.finished)} in this run, {len(report.failed)} failed)"
+    )
     sys.stdout.flush()
     return report
 
