@@ -52,15 +52,19 @@ def test_guidance_loss_pulls_only_where_a_candidate_is_better():
     np.testing.assert_allclose(pi.grad.numpy(), [[-2.0, 0, 0, 0], [0, 0, 0, 0]])  # d/dpi gap ||pi - a*||^2 / B
 
 
-@pytest.mark.parametrize("prediction", ["rp", "irp"])
-def test_irp_guide_scores_every_candidate_with_its_own_target(prediction):
+@pytest.mark.parametrize(("prediction", "guide_target"), [("rp", "own"), ("irp", "own"), ("irp", "held")])
+def test_irp_guide_scores_every_candidate_with_its_target(prediction, guide_target):
     """``IRP._guide`` on a replay batch: its best action and gap are those of one target call per
-    candidate (the actor's own action and the uniform draws, reproduced from the same seed)."""
+    candidate (the actor's own action and the uniform draws, reproduced from the same seed), with the
+    model's own target, or with RP's (a separately built RP model's builder) for ``guide_target="held"``."""
     m = 3
     model = IRP(
         "MlpPolicy", make_vec_env(exact_env, 1), prediction=prediction, batch_size=16, learning_starts=20,
-        buffer_size=200, compile_targets=False, guide_candidates=m, seed=0,
+        buffer_size=200, compile_targets=False, guide_candidates=m, guide_target=guide_target, seed=0,
     )  # fmt: skip
+    scorer = model.target_builder
+    if guide_target == "held":
+        scorer = IRP("MlpPolicy", make_vec_env(exact_env, 1), prediction="rp", compile_targets=False).target_builder
     model.learn(40)
     samples = model.replay_buffer.sample(12)
     th.manual_seed(7)
@@ -69,7 +73,7 @@ def test_irp_guide_scores_every_candidate_with_its_own_target(prediction):
 
     def target(actions):
         rows = rows_at_actions(samples, actions, model.world_spec)
-        return model.target_builder(rows, model.actor_target, model.critic_target)
+        return scorer(rows, model.actor_target, model.critic_target)
 
     with th.no_grad():
         own = model.actor(samples.observations)
@@ -80,12 +84,16 @@ def test_irp_guide_scores_every_candidate_with_its_own_target(prediction):
         assert th.allclose(a_star[i], candidates[int(best[i])][i])
     th.testing.assert_close(gap, y.max(0).values - y[0], atol=1e-5, rtol=1e-5)
     assert bool((gap > 0).any())  # some uniform draw beats the untrained actor somewhere
+    if guide_target == "held":  # RP's scores are not IRP's: the option changes what the search sees
+        own = th.stack([model.target_builder(rows_at_actions(samples, c, model.world_spec), model.actor_target,
+                                             model.critic_target).target[:, 0] for c in candidates])  # fmt: skip
+        assert not th.allclose(own, y, atol=1e-3)
 
 
 def test_irp_guide_option_trains_logs_saves_and_checks(tmp_path):
     model = IRP(
         "MlpPolicy", make_vec_env(exact_env, 1), prediction="rp", batch_size=16, learning_starts=20,
-        buffer_size=200, compile_targets=False, guide_candidates=2, guide_weight=0.5, seed=0,
+        buffer_size=200, compile_targets=False, guide_candidates=2, guide_weight=0.5, guide_target="held", seed=0,
     )  # fmt: skip
     model.learn(30)
     model.train(gradient_steps=2, batch_size=16)  # records into the logger; learn() dumps at its end
@@ -94,8 +102,10 @@ def test_irp_guide_option_trains_logs_saves_and_checks(tmp_path):
     before = model.actor(th.zeros(1, model.observation_space.shape[0]))
     model.save(tmp_path / "m.zip")
     loaded = IRP.load(tmp_path / "m.zip")
-    assert (loaded.guide_candidates, loaded.guide_weight) == (2, 0.5)
+    assert (loaded.guide_candidates, loaded.guide_weight, loaded.guide_target) == (2, 0.5, "held")
     th.testing.assert_close(loaded.actor(th.zeros(1, model.observation_space.shape[0])), before)
-    for key, bad in (("guide_candidates", -1), ("guide_candidates", 1.5), ("guide_weight", 0.0), ("guide_weight", "1")):
+    bad_values = (("guide_candidates", -1), ("guide_candidates", 1.5), ("guide_weight", 0.0), ("guide_weight", "1"),
+                  ("guide_target", "rp"))  # fmt: skip
+    for key, bad in bad_values:
         with pytest.raises(InputError, match=key):
             IRP("MlpPolicy", make_vec_env(exact_env, 1), **{key: bad})

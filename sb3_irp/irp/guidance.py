@@ -17,11 +17,20 @@ is best): a sampled policy-improvement step of the world model, distilled into t
 expert iteration or MPC-guided policy search. ``w`` (``guide_weight``) is per unit of return. The
 deployed policy is the actor alone (the paper's "predictions only during learning" holds). Not in the
 paper; off by default (``IRP(guide_candidates=0)``).
+
+``guide_target="held"`` scores the candidates with RP's target instead (each goal held for the whole
+horizon, the model's uncertainty settings), for IRP: its own target lets a candidate act for one
+re-planning period only (0.2 s in the paper's form) and then hands the rollout to ``pi'``, so a pass
+scores only as far as the current policy would continue it; a held goal is a whole manoeuvre, as the
+lattice planner scores them (``sb3_irp.policies.lattice``). The critic's target stays the model's own.
 """
 
 from __future__ import annotations
 
 import torch as th
+
+#: which target scores the candidates (``IRP(guide_target=...)``): the model's own, or RP's (goals held)
+GUIDE_TARGETS = ("own", "held")
 
 
 def best_candidates(y: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

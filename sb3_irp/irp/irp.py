@@ -34,7 +34,7 @@ from sb3_irp.common.validation import (
 )
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
 from sb3_irp.irp.counterfactual import rows_at_actions, uniform_actions, with_counterfactual_actions
-from sb3_irp.irp.guidance import best_candidates, guidance_loss
+from sb3_irp.irp.guidance import GUIDE_TARGETS, best_candidates, guidance_loss
 from sb3_irp.irp.targets import (
     INPUT_INFLATIONS,
     PREDICTIONS,
@@ -133,6 +133,10 @@ class IRP(DDPG):
         action and ``M`` uniform actions under the world-model target, weighted by the target's gain over its
         own (:mod:`sb3_irp.irp.guidance`). ``0`` (default) is DDPG's actor update. Not in the paper.
     :param guide_weight: ``w`` of that regression, per unit of return (only with ``guide_candidates > 0``)
+    :param guide_target: the target that scores the candidates: ``"own"`` (default) this model's critic
+        target; ``"held"`` RP's target with this model's uncertainty settings, each candidate goal held for
+        the whole horizon (for IRP a candidate otherwise acts for one re-planning period only, and the
+        search sees a pass only as far as ``pi'`` continues it). The same for RP.
     :param input_inflation: UP only: the boxes in the networks' inputs ``o_k`` at predicted steps.
         ``"propagated"`` (default, the paper's Algorithm 1) inflates them with the propagated covariance
         ``Sigma_k``, as the collision checks do; ``"observed"`` keeps the step-0 inflation ``Sigma_0`` that
@@ -177,6 +181,7 @@ class IRP(DDPG):
         bootstrap_candidates: int = 0,
         guide_candidates: int = 0,
         guide_weight: float = 1.0,
+        guide_target: str = "own",
         input_inflation: str = "propagated",
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -200,6 +205,7 @@ class IRP(DDPG):
         check_count("bootstrap_candidates", bootstrap_candidates)
         check_count("guide_candidates", guide_candidates)
         check_positive("guide_weight", guide_weight)
+        check_choice("guide_target", guide_target, GUIDE_TARGETS)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
         check_choice("input_inflation", input_inflation, INPUT_INFLATIONS)
@@ -236,6 +242,7 @@ class IRP(DDPG):
         self.bootstrap_candidates = int(bootstrap_candidates)
         self.guide_candidates = int(guide_candidates)
         self.guide_weight = float(guide_weight)
+        self.guide_target = guide_target
         self.input_inflation = input_inflation
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
@@ -246,6 +253,8 @@ class IRP(DDPG):
         self.horizon_steps: int | None = None
         self._world_spec: WorldSpec | None = None
         self._target_builder: TargetBuilder | None = None
+        #: the builder that scores the guide's candidates (``_target_builder`` unless ``guide_target="held"``)
+        self._guide_builder: TargetBuilder | None = None
         #: world of ``_last_obs`` per env (dict of ``[n_envs, ...]`` arrays)
         self._last_world: dict[str, np.ndarray] | None = None
         if _init_setup_model:
@@ -347,22 +356,28 @@ class IRP(DDPG):
 
     def _build_targets(self) -> None:
         assert self._world_spec is not None and self.horizon_steps is not None
-        self._target_builder = TargetBuilder(
-            self._world_spec,
-            self.gamma,
-            self.prediction,
-            bool(self.uncertainty),
-            self.horizon_steps,
-            device=self.device,
-            compile=bool(self.compile_targets),
-            rollout_dtype=self.rollout_dtype,
-            replan_steps=self.replan_steps,
-            value_max=max_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
-            value_min=min_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
-            bootstrap_candidates=self.bootstrap_candidates,
-            # models saved before input_inflation existed: the paper's
-            input_inflation=getattr(self, "input_inflation", "propagated"),
-        )
+
+        def builder(prediction: str, replan_steps: int) -> TargetBuilder:
+            return TargetBuilder(
+                self._world_spec,
+                self.gamma,
+                prediction,
+                bool(self.uncertainty),
+                self.horizon_steps,
+                device=self.device,
+                compile=bool(self.compile_targets),
+                rollout_dtype=self.rollout_dtype,
+                replan_steps=replan_steps,
+                value_max=max_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
+                value_min=min_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
+                bootstrap_candidates=self.bootstrap_candidates,
+                # models saved before input_inflation existed: the paper's
+                input_inflation=getattr(self, "input_inflation", "propagated"),
+            )
+
+        self._target_builder = builder(self.prediction, self.replan_steps)
+        held = getattr(self, "guide_target", "own") == "held" and self.prediction != "rp"
+        self._guide_builder = builder("rp", 1) if held else self._target_builder
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset=force_reset)
@@ -413,7 +428,7 @@ class IRP(DDPG):
             )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_world_spec", "_target_builder"]
+        return [*super()._excluded_save_params(), "_world_spec", "_target_builder", "_guide_builder"]
 
     # ------------------------------------------------------------------ save / load
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
@@ -606,12 +621,13 @@ class IRP(DDPG):
     @th.no_grad()
     def _guide(self, samples: WorldReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
         """``(a_star [B, 4], gap [B])`` of :mod:`sb3_irp.irp.guidance`: the best of ``pi(s)`` and
-        ``guide_candidates`` uniform actions under this model's target, and its gain over ``pi(s)``."""
+        ``guide_candidates`` uniform actions under the ``guide_target``, and its gain over ``pi(s)``."""
         b = samples.actions.shape[0]
         own = self.actor(samples.observations)
         candidates = th.cat([own, uniform_actions(self.guide_candidates * b, own)], dim=0)
         rows = rows_at_actions(samples, candidates, self._world_spec)
-        y = self._target_builder(rows, self.actor_target, self.critic_target).target.reshape(-1, b)
+        assert self._guide_builder is not None
+        y = self._guide_builder(rows, self.actor_target, self.critic_target).target.reshape(-1, b)
         return best_candidates(y, candidates.reshape(y.shape[0], b, -1))
 
     def _warn_if_diverging(self, target_max: float, target_min: float) -> None:
