@@ -5,6 +5,7 @@
     python scripts/bench_update.py --profile             # where the time of one IRP target goes
     python scripts/bench_update.py --replan 5            # also irp/irp_up re-planning every 5 steps
     python scripts/bench_update.py --counterfactual 1 --candidates 16   # the IRP models with both extensions
+    python scripts/bench_update.py --guide 4 --guide-target held         # with the search-guided actor
 
 The buffer holds random but plausible worlds (``sb3_irp.common.envs.random_worlds``, K=5, H=30): the
 cost of an update does not depend on the data. Measurements are interleaved over ``--rounds`` and
@@ -82,6 +83,8 @@ def build(args):
                 replan_period=int(name.split("_c")[1]) * spec.dt if "_c" in name else None,
                 counterfactual_actions=args.counterfactual,
                 bootstrap_candidates=args.candidates,
+                guide_candidates=args.guide,
+                guide_target=args.guide_target,
                 **kwargs,
             )
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
@@ -160,9 +163,11 @@ def main() -> None:
     )
     parser.add_argument("--counterfactual", type=int, default=0, help="IRP models: counterfactual_actions")
     parser.add_argument("--candidates", type=int, default=0, help="IRP models: bootstrap_candidates")
+    parser.add_argument("--guide", type=int, default=0, help="IRP models: guide_candidates")
+    parser.add_argument("--guide-target", choices=("own", "held"), default="own", help="IRP models: guide_target")
     args = parser.parse_args()
-    if args.counterfactual < 0 or args.candidates < 0:
-        parser.error("--counterfactual and --candidates must be >= 0")
+    if args.counterfactual < 0 or args.candidates < 0 or args.guide < 0:
+        parser.error("--counterfactual, --candidates and --guide must be >= 0")
     th.set_num_threads(args.threads)
 
     models = build(args)
@@ -170,7 +175,8 @@ def main() -> None:
     print(
         f"torch {th.__version__}, {th.get_num_threads()} thread(s), net_arch {args.net_arch}, "
         f"{args.n_critics} critic(s), batch {args.batch}, horizon {args.horizon} steps, "
-        f"counterfactual_actions {args.counterfactual}, bootstrap_candidates {args.candidates}"
+        f"counterfactual_actions {args.counterfactual}, bootstrap_candidates {args.candidates}, "
+        f"guide_candidates {args.guide} ({args.guide_target})"
     )
     print(f"bytes per transition (per env): {bpt}")
     for model in models.values():  # warm-up

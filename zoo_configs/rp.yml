@@ -60,6 +60,12 @@ irp-obstacles-v0: &defaults
   # bootstrap_candidates:16 turns them on
   counterfactual_actions: 0
   bootstrap_candidates: 0
+  # the search-guided actor (not in the paper) stays off until it is measured on scenarios 2 and 4 and fits the
+  # 30-min budget: with 4 candidates (scored as held goals for IRP and IRP+UP) on scenario 1 RP reached 56.0 % on
+  # 5 validation seeds (28.7 % without), IRP 63.3 % on 3 (2.2 %), IRP+UP 43.3 % on 3 (24.4 %), RP 35.6 % on scenario 3
+  # (24.4 %), for 1.3-1.5 times the training time: 30-48 min per 1e5 steps (results/validation/period/README.md, sixth
+  # slice). -params guide_candidates:4 "guide_target:'held'" turns it on
+  guide_candidates: 0
   env_kwargs:
     config:
       # a decision every 0.2 s (the paper: 0.1 s): the same success as 10 Hz at the same driving time for
