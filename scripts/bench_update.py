@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_irp import IRP
 from sb3_irp.common.envs import FakeWorldEnv, random_worlds
+from sb3_irp.irp.guidance import GUIDE_TARGETS
 from sb3_irp.irp.irp import world_features
 from sb3_irp.world.layout import WorldSpec
 
@@ -164,7 +165,7 @@ def main() -> None:
     parser.add_argument("--counterfactual", type=int, default=0, help="IRP models: counterfactual_actions")
     parser.add_argument("--candidates", type=int, default=0, help="IRP models: bootstrap_candidates")
     parser.add_argument("--guide", type=int, default=0, help="IRP models: guide_candidates")
-    parser.add_argument("--guide-target", choices=("own", "held"), default="own", help="IRP models: guide_target")
+    parser.add_argument("--guide-target", choices=GUIDE_TARGETS, default="own", help="IRP models: guide_target")
     args = parser.parse_args()
     if args.counterfactual < 0 or args.candidates < 0 or args.guide < 0:
         parser.error("--counterfactual, --candidates and --guide must be >= 0")

@@ -40,18 +40,17 @@ def check_choice(name: str, value: Any, choices: tuple) -> Any:
     return value
 
 
-def check_positive(name: str, value: Any) -> float:
-    """A finite positive number (a weight, a scale); a string, a bool or ``None`` is refused."""
+def check_positive(name: str, value: Any, unit: str = "") -> float:
+    """A finite positive number (a weight, a scale; ``unit`` names it in the message, e.g. ``" of seconds"``);
+    a string, a bool or ``None`` is refused."""
     if not is_real(value) or not math.isfinite(float(value)) or float(value) <= 0:
-        raise InputError(f"{name} must be a finite positive number, got {value!r}")
+        raise InputError(f"{name} must be a finite positive number{unit}, got {value!r}")
     return float(value)
 
 
 def check_seconds(name: str, value: Any) -> float:
     """A finite positive duration in seconds given as a number (``"3"`` or ``None`` is refused)."""
-    if not is_real(value) or not math.isfinite(float(value)) or float(value) <= 0:
-        raise InputError(f"{name} must be a finite positive number of seconds, got {value!r}")
-    return float(value)
+    return check_positive(name, value, " of seconds")
 
 
 def check_batch_fits(buffer_size: int, batch_size: int) -> None:

@@ -376,7 +376,8 @@ class IRP(DDPG):
             )
 
         self._target_builder = builder(self.prediction, self.replan_steps)
-        held = getattr(self, "guide_target", "own") == "held" and self.prediction != "rp"
+        # a second builder only where it scores differently and is used
+        held = getattr(self, "guide_target", "own") == "held" and self.prediction != "rp" and self.guide_candidates > 0
         self._guide_builder = builder("rp", 1) if held else self._target_builder
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
@@ -576,7 +577,7 @@ class IRP(DDPG):
                 pi = self.actor(replay_data.observations)
                 actor_loss = -self.critic.q1_forward(replay_data.observations, pi).mean()
                 if self.guide_candidates > 0:
-                    a_star, gap = self._guide(replay_data)
+                    a_star, gap = self._guide(replay_data, pi.detach())
                     actor_loss = actor_loss + self.guide_weight * guidance_loss(pi, a_star, gap)
                     guide_gaps.append(gap.mean().item())
                     guide_moved.append((gap > 0).float().mean().item())
@@ -619,11 +620,11 @@ class IRP(DDPG):
             self.logger.record("train/guide_improved_frac", np.mean(guide_moved))
 
     @th.no_grad()
-    def _guide(self, samples: WorldReplayBufferSamples) -> tuple[th.Tensor, th.Tensor]:
-        """``(a_star [B, 4], gap [B])`` of :mod:`sb3_irp.irp.guidance`: the best of ``pi(s)`` and
-        ``guide_candidates`` uniform actions under the ``guide_target``, and its gain over ``pi(s)``."""
+    def _guide(self, samples: WorldReplayBufferSamples, own: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``(a_star [B, 4], gap [B])`` of :mod:`sb3_irp.irp.guidance`: the best of the actor's actions
+        ``own = pi(s) [B, 4]`` and ``guide_candidates`` uniform actions under the ``guide_target``, and its
+        gain over ``pi(s)``."""
         b = samples.actions.shape[0]
-        own = self.actor(samples.observations)
         candidates = th.cat([own, uniform_actions(self.guide_candidates * b, own)], dim=0)
         rows = rows_at_actions(samples, candidates, self._world_spec)
         assert self._guide_builder is not None
