@@ -14,3 +14,13 @@ EXACT = {
     "detection_noise": ZERO,
     "actuation_noise": {"acceleration": 0.0, "steering": 0.0},
 }
+
+#: ``EXACT`` with the parked cars close ahead, so that random goals hit them now and then
+EXACT_CLOSE = {**EXACT, "obstacle_s_range": [12.0, 60.0]}
+
+
+def exact_obstacles_env():
+    """Scenario 1 under ``EXACT_CLOSE`` (gymnasium imported here: the module stays importable without it)."""
+    import gymnasium as gym
+
+    return gym.make("irp-obstacles-v0", config=EXACT_CLOSE)

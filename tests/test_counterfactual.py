@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch as th
 
-gym = pytest.importorskip("gymnasium")
+pytest.importorskip("gymnasium")
 pytest.importorskip("envs")
 
-from exact import EXACT as EXACT_PERCEPTION  # noqa: E402
+from exact import exact_obstacles_env as exact_env  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 
 from sb3_irp import IRP  # noqa: E402
@@ -20,12 +20,6 @@ from sb3_irp.irp.counterfactual import predicted_first_step, with_counterfactual
 from sb3_irp.irp.irp import world_features  # noqa: E402
 
 th.set_num_threads(1)
-# the parked cars close ahead, so that random goals hit them now and then
-EXACT = {**EXACT_PERCEPTION, "obstacle_s_range": [12.0, 60.0]}
-
-
-def exact_env():
-    return gym.make("irp-obstacles-v0", config=EXACT)
 
 
 def transitions(n_episodes: int, steps: int) -> tuple[WorldReplayBufferSamples, object]:

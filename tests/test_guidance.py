@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch as th
 
-gym = pytest.importorskip("gymnasium")
+pytest.importorskip("gymnasium")
 pytest.importorskip("envs")
 
-from exact import EXACT as EXACT_PERCEPTION  # noqa: E402
+from exact import exact_obstacles_env as exact_env  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 
 from sb3_irp import IRP  # noqa: E402
@@ -19,11 +19,6 @@ from sb3_irp.irp.counterfactual import rows_at_actions, uniform_actions  # noqa:
 from sb3_irp.irp.guidance import best_candidates, guidance_loss  # noqa: E402
 
 th.set_num_threads(1)
-EXACT = {**EXACT_PERCEPTION, "obstacle_s_range": [12.0, 60.0]}
-
-
-def exact_env():
-    return gym.make("irp-obstacles-v0", config=EXACT)
 
 
 def test_best_candidates_is_the_loop_over_candidates():
@@ -68,26 +63,27 @@ def test_irp_guide_scores_every_candidate_with_its_target(prediction, guide_targ
     model.learn(40)
     samples = model.replay_buffer.sample(12)
     th.manual_seed(7)
-    a_star, gap = model._guide(samples)
-    th.manual_seed(7)
-
-    def target(actions):
-        rows = rows_at_actions(samples, actions, model.world_spec)
-        return scorer(rows, model.actor_target, model.critic_target)
-
     with th.no_grad():
         own = model.actor(samples.observations)
+    a_star, gap = model._guide(samples, own)
+    th.manual_seed(7)
+
+    def targets(builder):
+        """``[K, B]``: one target call per candidate."""
+        rows = (rows_at_actions(samples, c, model.world_spec) for c in candidates)
+        return th.stack([builder(r, model.actor_target, model.critic_target).target[:, 0] for r in rows])
+
+    with th.no_grad():
         candidates = [own, *uniform_actions(m * 12, own).reshape(m, 12, 4)]
-        y = th.stack([target(c).target[:, 0] for c in candidates])
+        y = targets(scorer)
     best = y.argmax(0)
     for i in range(12):
         assert th.allclose(a_star[i], candidates[int(best[i])][i])
     th.testing.assert_close(gap, y.max(0).values - y[0], atol=1e-5, rtol=1e-5)
     assert bool((gap > 0).any())  # some uniform draw beats the untrained actor somewhere
     if guide_target == "held":  # RP's scores are not IRP's: the option changes what the search sees
-        own = th.stack([model.target_builder(rows_at_actions(samples, c, model.world_spec), model.actor_target,
-                                             model.critic_target).target[:, 0] for c in candidates])  # fmt: skip
-        assert not th.allclose(own, y, atol=1e-3)
+        with th.no_grad():
+            assert not th.allclose(targets(model.target_builder), y, atol=1e-3)
 
 
 def test_irp_guide_option_trains_logs_saves_and_checks(tmp_path):
