@@ -16,7 +16,7 @@ from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 from sb3_irp import IRP  # noqa: E402
 from sb3_irp.common.errors import InputError  # noqa: E402
 from sb3_irp.irp.buffer import WorldReplayBufferSamples  # noqa: E402
-from sb3_irp.irp.counterfactual import predicted_first_step, with_counterfactual_actions  # noqa: E402
+from sb3_irp.irp.counterfactual import first_step_of, predicted_first_step, with_counterfactual_actions  # noqa: E402
 from sb3_irp.irp.irp import world_features  # noqa: E402
 
 th.set_num_threads(1)
@@ -57,13 +57,29 @@ def test_predicted_first_step_is_what_the_env_paid():
     assert samples.dones.sum() >= 1  # the termination branch is covered
 
 
+def test_compiled_first_step_equals_eager():
+    """``first_step_of(spec, compile=True)`` (IRP's default with ``compile_targets``) predicts the rewards and
+    terminations of the eager :func:`predicted_first_step`, at the taken actions and at uniform ones."""
+    samples, spec = transitions(6, 60)
+    world = (samples.ego, samples.others, samples.mask, samples.road)
+    compiled = first_step_of(spec, compile=True)
+    th.manual_seed(1)
+    for actions in (samples.actions, 2 * th.rand_like(samples.actions) - 1):
+        r_eager, done_eager = predicted_first_step(*world, actions, spec)
+        r, done = compiled(*world, actions)
+        assert not compiled.failed  # the compiled graph ran, not the eager fallback
+        np.testing.assert_allclose(r.numpy(), r_eager.numpy(), atol=1e-5)
+        assert th.equal(done, done_eager)
+    assert samples.dones.any()  # the taken actions cover the termination branch
+
+
 def test_counterfactual_rows_are_stored_worlds_at_new_actions():
     """Layout: the stored rows first and unchanged, then ``m`` copies of every world at uniform actions in
     ``[-1, 1]^4``, each with the first step a batch of one predicts for that world and action."""
     samples, spec = transitions(2, 20)
     b, m = samples.actions.shape[0], 3
     th.manual_seed(0)
-    out = with_counterfactual_actions(samples, m, spec)
+    out = with_counterfactual_actions(samples, m, first_step_of(spec))
     assert out.actions.shape == ((1 + m) * b, 4)
     for stored, full in zip(samples, out):
         if stored is not None:
@@ -80,7 +96,7 @@ def test_counterfactual_rows_are_stored_worlds_at_new_actions():
             r0, done = predicted_first_step(*world, out.actions[row : row + 1], spec)
             assert float(out.rewards[row, 0]) == pytest.approx(float(r0[0]), abs=1e-6)
             assert float(out.dones[row, 0]) == float(done[0])
-    assert with_counterfactual_actions(samples, 0, spec) is samples
+    assert with_counterfactual_actions(samples, 0, first_step_of(spec)) is samples
 
 
 def test_irp_fits_the_critic_on_stored_and_counterfactual_rows():

@@ -15,7 +15,7 @@ from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 
 from sb3_irp import IRP  # noqa: E402
 from sb3_irp.common.errors import InputError  # noqa: E402
-from sb3_irp.irp.counterfactual import rows_at_actions, uniform_actions  # noqa: E402
+from sb3_irp.irp.counterfactual import first_step_of, rows_at_actions, uniform_actions  # noqa: E402
 from sb3_irp.irp.guidance import best_candidates, guidance_loss  # noqa: E402
 
 th.set_num_threads(1)
@@ -70,7 +70,7 @@ def test_irp_guide_scores_every_candidate_with_its_target(prediction, guide_targ
 
     def targets(builder):
         """``[K, B]``: one target call per candidate."""
-        rows = (rows_at_actions(samples, c, model.world_spec) for c in candidates)
+        rows = (rows_at_actions(samples, c, first_step_of(model.world_spec)) for c in candidates)
         return th.stack([builder(r, model.actor_target, model.critic_target).target[:, 0] for r in rows])
 
     with th.no_grad():

@@ -19,9 +19,13 @@ critic, fitted only near the actions the standing policy takes, does not, so the
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
+
 import torch as th
 
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
+from sb3_irp.irp.compiled import CompiledOrEager
 from sb3_irp.world import advance, goal_from_action, plan, reward
 from sb3_irp.world.layout import WorldSpec
 
@@ -38,10 +42,22 @@ def predicted_first_step(
     return r, collided | offroad
 
 
-def rows_at_actions(samples: WorldReplayBufferSamples, actions: th.Tensor, spec: WorldSpec) -> WorldReplayBufferSamples:
+#: ``(ego, others, mask, road, actions) -> (r_0, done)``: :func:`predicted_first_step` of one spec
+FirstStep = Callable[..., tuple[th.Tensor, th.Tensor]]
+
+
+def first_step_of(spec: WorldSpec, compile: bool = False) -> FirstStep:
+    """:func:`predicted_first_step` with ``spec`` bound; ``compile=True`` torch.compiles it
+    (:class:`~sb3_irp.irp.compiled.CompiledOrEager`: the same numbers, ~15x faster on a CPU for the guide's
+    ``(1 + M) B`` rows, where eager it took a quarter of a guided update)."""
+    fn = functools.partial(predicted_first_step, spec=spec)
+    return CompiledOrEager("predicted_first_step", fn) if compile else fn
+
+
+def rows_at_actions(samples: WorldReplayBufferSamples, actions: th.Tensor, first_step: FirstStep) -> WorldReplayBufferSamples:
     """The stored worlds of ``samples`` (``B`` rows) at ``actions [K * B, 4]`` (copy-major: row ``j * B + i``
-    is world ``i`` at ``actions[j * B + i]``), each with the first reward and termination of
-    :func:`predicted_first_step`: ``K * B`` rows, as the env would have paid them for those actions."""
+    is world ``i`` at ``actions[j * B + i]``), each with the first reward and termination of ``first_step``
+    (:func:`first_step_of`): ``K * B`` rows, as the env would have paid them for those actions."""
     b = samples.actions.shape[0]
     if actions.shape[0] % b:
         raise ValueError(f"{actions.shape[0]} actions for {b} worlds: need a multiple")
@@ -49,7 +65,7 @@ def rows_at_actions(samples: WorldReplayBufferSamples, actions: th.Tensor, spec:
     rep = lambda x: x.repeat(k, *([1] * (x.dim() - 1)))  # noqa: E731  [k * B, ...], copy-major
     actions = actions.to(samples.actions.dtype)
     ego, others, mask, road = (rep(x) for x in (samples.ego, samples.others, samples.mask, samples.road))
-    r0, done = predicted_first_step(ego, others, mask, road, actions, spec)
+    r0, done = first_step(ego, others, mask, road, actions)
     return WorldReplayBufferSamples(
         rep(samples.observations),
         actions,
@@ -70,11 +86,11 @@ def uniform_actions(n: int, like: th.Tensor) -> th.Tensor:
     return (2.0 * actions - 1.0).to(like.dtype)
 
 
-def with_counterfactual_actions(samples: WorldReplayBufferSamples, m: int, spec: WorldSpec) -> WorldReplayBufferSamples:
+def with_counterfactual_actions(samples: WorldReplayBufferSamples, m: int, first_step: FirstStep) -> WorldReplayBufferSamples:
     """``samples`` followed by ``m`` copies of each transition's world with actions drawn uniformly in
-    ``[-1, 1]^4`` and the first reward and termination of :func:`predicted_first_step`: ``(1 + m) B`` rows,
-    the stored ones first (unchanged)."""
+    ``[-1, 1]^4`` and the first reward and termination of ``first_step`` (:func:`first_step_of`):
+    ``(1 + m) B`` rows, the stored ones first (unchanged)."""
     if m < 1:
         return samples
-    extra = rows_at_actions(samples, uniform_actions(m * samples.actions.shape[0], samples.actions), spec)
+    extra = rows_at_actions(samples, uniform_actions(m * samples.actions.shape[0], samples.actions), first_step)
     return WorldReplayBufferSamples(*(None if a is None else th.cat([a, x], dim=0) for a, x in zip(samples, extra)))

@@ -33,7 +33,7 @@ from sb3_irp.common.validation import (
     check_seconds,
 )
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
-from sb3_irp.irp.counterfactual import rows_at_actions, uniform_actions, with_counterfactual_actions
+from sb3_irp.irp.counterfactual import FirstStep, first_step_of, rows_at_actions, uniform_actions, with_counterfactual_actions
 from sb3_irp.irp.guidance import GUIDE_TARGETS, best_candidates, guidance_loss
 from sb3_irp.irp.targets import (
     INPUT_INFLATIONS,
@@ -255,6 +255,8 @@ class IRP(DDPG):
         self._target_builder: TargetBuilder | None = None
         #: the builder that scores the guide's candidates (``_target_builder`` unless ``guide_target="held"``)
         self._guide_builder: TargetBuilder | None = None
+        #: the predicted first reward of counterfactual and guide rows (compiled with ``compile_targets``)
+        self._first_step: FirstStep | None = None
         #: world of ``_last_obs`` per env (dict of ``[n_envs, ...]`` arrays)
         self._last_world: dict[str, np.ndarray] | None = None
         if _init_setup_model:
@@ -379,6 +381,7 @@ class IRP(DDPG):
         # a second builder only where it scores differently and is used
         held = getattr(self, "guide_target", "own") == "held" and self.prediction != "rp" and self.guide_candidates > 0
         self._guide_builder = builder("rp", 1) if held else self._target_builder
+        self._first_step = first_step_of(self._world_spec, compile=bool(self.compile_targets))
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset=force_reset)
@@ -429,7 +432,7 @@ class IRP(DDPG):
             )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_world_spec", "_target_builder", "_guide_builder"]
+        return [*super()._excluded_save_params(), "_world_spec", "_target_builder", "_guide_builder", "_first_step"]
 
     # ------------------------------------------------------------------ save / load
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
@@ -547,7 +550,7 @@ class IRP(DDPG):
         # Same structure as TD3.train (policy_delay=1, no target policy noise: DDPG); only the target differs.
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        assert self._target_builder is not None
+        assert self._target_builder is not None and self._first_step is not None
 
         actor_losses, critic_losses = [], []
         target_means, target_maxes, target_mins, predicted_means = [], [], [], []
@@ -559,7 +562,7 @@ class IRP(DDPG):
 
             with th.no_grad():
                 # the stored rows first, then the counterfactual ones (none by default)
-                batch = with_counterfactual_actions(replay_data, self.counterfactual_actions, self._world_spec)
+                batch = with_counterfactual_actions(replay_data, self.counterfactual_actions, self._first_step)
                 out = self._target_builder(batch, self.actor_target, self.critic_target)
                 target_q_values = out.target
                 out = TargetOutput(*(x[: replay_data.actions.shape[0]] for x in out))  # diagnostics: stored rows
@@ -626,8 +629,8 @@ class IRP(DDPG):
         gain over ``pi(s)``."""
         b = samples.actions.shape[0]
         candidates = th.cat([own, uniform_actions(self.guide_candidates * b, own)], dim=0)
-        rows = rows_at_actions(samples, candidates, self._world_spec)
-        assert self._guide_builder is not None
+        assert self._guide_builder is not None and self._first_step is not None
+        rows = rows_at_actions(samples, candidates, self._first_step)
         y = self._guide_builder(rows, self.actor_target, self.critic_target).target.reshape(-1, b)
         return best_candidates(y, candidates.reshape(y.shape[0], b, -1))
 
