@@ -106,16 +106,28 @@ def goal_plane(model, obs: np.ndarray, world: dict, grid: int) -> dict[str, th.T
     flat = a.reshape(-1, 4)
     ego, others, mask, road = rep(w["ego"]), rep(w["others"]), rep(w["mask"]), rep(w["road"])
     samples = WorldReplayBufferSamples(
-        rep(o), flat, rep(o), th.zeros(n * m, 1), first_reward(ego, flat, others, mask, road, spec), None,
-        ego, others, mask, road,
+        rep(o),
+        flat,
+        rep(o),
+        th.zeros(n * m, 1),
+        first_reward(ego, flat, others, mask, road, spec),
+        None,
+        ego,
+        others,
+        mask,
+        road,
     )
     y = model.critic_targets(samples, model.actor_target, model.critic_target).target.reshape(n, m)
     q = min_q(model.critic, rep(o), flat).reshape(n, m)
     d = goal_from_action(flat, ego, road, spec)[:, G_D].reshape(n, m)
     shape = (n, grid, grid)
     return {
-        "q": q[:, :-1].reshape(shape), "y": y[:, :-1].reshape(shape), "q_pi": q[:, -1], "y_pi": y[:, -1],
-        "d": d[:, :-1].reshape(shape), "d_pi": d[:, -1],
+        "q": q[:, :-1].reshape(shape),
+        "y": y[:, :-1].reshape(shape),
+        "q_pi": q[:, -1],
+        "y_pi": y[:, -1],
+        "d": d[:, :-1].reshape(shape),
+        "d_pi": d[:, -1],
     }
 
 
@@ -234,9 +246,7 @@ def main() -> None:
         if periods:
             result["replan_sweep"] = setting_sweep(model, obs, world, args.grid, "replan_period", periods, args.margin)
         if inflations:
-            result["inflation_sweep"] = setting_sweep(
-                model, obs, world, args.grid, "input_inflation", inflations, args.margin
-            )
+            result["inflation_sweep"] = setting_sweep(model, obs, world, args.grid, "input_inflation", inflations, args.margin)
     else:
         result["states"] = 0
     text = json.dumps(result, indent=1)

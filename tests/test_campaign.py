@@ -227,8 +227,10 @@ def test_status_and_changed_definition(local_run, tmp_path, capsys):
     assert "ddpg_control  0/0/2/0" not in text and "total: 4 done, 0 running, 0 missing, 0 failed" in text
     assert "measured: ddpg" in text and "estimated hours left: 0.00" in text
     # the same output folder, ddpg's batch size changed: its two cells are stale (run again), ddpg_control's are done
-    methods = {"ddpg_control": {"algo": "ddpg_control", "params": TINY},
-               "ddpg": {"algo": "ddpg", "params": {**TINY, "batch_size": 8}}}
+    methods = {
+        "ddpg_control": {"algo": "ddpg_control", "params": TINY},
+        "ddpg": {"algo": "ddpg", "params": {**TINY, "batch_size": 8}},
+    }
     changed = write_campaign(yml.parent / "changed.yml", "out", methods=methods)
     assert main(["status", str(changed)]) == 0
     text = capsys.readouterr().out
