@@ -14,9 +14,13 @@ from exact import exact_obstacles_env as exact_env  # noqa: E402
 from stable_baselines3.common.env_util import make_vec_env  # noqa: E402
 
 from sb3_irp import IRP  # noqa: E402
+from sb3_irp.common.envs import random_worlds  # noqa: E402
 from sb3_irp.common.errors import InputError  # noqa: E402
 from sb3_irp.irp.counterfactual import first_step_of, rows_at_actions, uniform_actions  # noqa: E402
-from sb3_irp.irp.guidance import best_candidates, guidance_loss  # noqa: E402
+from sb3_irp.irp.guidance import best_candidates, guidance_loss, lane_actions  # noqa: E402
+from sb3_irp.policies import lane_centres  # noqa: E402
+from sb3_irp.world import goal_from_action, goal_range_d  # noqa: E402
+from sb3_irp.world.layout import ROAD_D_MAX, ROAD_D_MIN, WorldSpec  # noqa: E402
 
 th.set_num_threads(1)
 
@@ -47,15 +51,47 @@ def test_guidance_loss_pulls_only_where_a_candidate_is_better():
     np.testing.assert_allclose(pi.grad.numpy(), [[-2.0, 0, 0, 0], [0, 0, 0, 0]])  # d/dpi gap ||pi - a*||^2 / B
 
 
-@pytest.mark.parametrize(("prediction", "guide_target"), [("rp", "own"), ("irp", "own"), ("irp", "held")])
-def test_irp_guide_scores_every_candidate_with_its_target(prediction, guide_target):
+def test_lane_actions_are_lane_centre_goals():
+    """Each drawn action's goal ends at a lane centre of its own road (the numpy ``lane_centres`` of the
+    lattice, or the goal range's end where that centre lies beyond it), at the constant-acceleration
+    distance (``a_s = 0``); every lane of a road is drawn, and ``a_T``, ``a_v`` spread over ``[-1, 1]``."""
+    spec = WorldSpec()
+    n = 600
+    worlds = random_worlds(n, spec, np.random.default_rng(0))
+    road = worlds["road"].copy()
+    lane = np.arange(n) % 3  # the target lane of a 3-lane road 12 m wide: its edges relative to that centre
+    road[:, ROAD_D_MIN], road[:, ROAD_D_MAX] = -2.0 - 4.0 * lane, 10.0 - 4.0 * lane
+    ego, road_t = th.as_tensor(worlds["ego"]), th.as_tensor(road)
+    th.manual_seed(0)
+    a = lane_actions(ego, road_t, spec)
+    assert a.shape == (n, 4) and float(a.abs().max()) <= 1.0
+    assert float(a[:, 2].abs().max()) < 1e-5
+    assert float(a[:, 0].std()) > 0.5 and float(a[:, 3].std()) > 0.5
+    d = goal_from_action(a, ego, road_t, spec)[:, 1].numpy()
+    d_lo, d_hi = (x.numpy() for x in goal_range_d(ego, road_t, spec))
+    for i in range(n):
+        allowed = np.clip(lane_centres(road[i]), d_lo[i], d_hi[i])
+        assert np.min(np.abs(allowed - d[i])) < 1e-4, (i, d[i], allowed)
+    for target in range(3):  # each of the three lanes (clipped alike) is drawn from every target lane
+        rows = np.flatnonzero(lane == target)
+        allowed = np.clip(lane_centres(road[rows[0]]), d_lo[rows[0]], d_hi[rows[0]])
+        drawn = {int(np.argmin(np.abs(allowed - x))) for x in d[rows]}
+        assert drawn == set(range(len(allowed)))
+
+
+@pytest.mark.parametrize(
+    ("prediction", "guide_target", "sampler"),
+    [("rp", "own", "uniform"), ("irp", "own", "uniform"), ("irp", "held", "uniform"), ("rp", "own", "lanes")],
+)
+def test_irp_guide_scores_every_candidate_with_its_target(prediction, guide_target, sampler):
     """``IRP._guide`` on a replay batch: its best action and gap are those of one target call per
-    candidate (the actor's own action and the uniform draws, reproduced from the same seed), with the
+    candidate (the actor's own action and the draws of the sampler, reproduced from the same seed), with the
     model's own target, or with RP's (a separately built RP model's builder) for ``guide_target="held"``."""
     m = 3
     model = IRP(
         "MlpPolicy", make_vec_env(exact_env, 1), prediction=prediction, batch_size=16, learning_starts=20,
-        buffer_size=200, compile_targets=False, guide_candidates=m, guide_target=guide_target, seed=0,
+        buffer_size=200, compile_targets=False, guide_candidates=m, guide_target=guide_target,
+        guide_sampler=sampler, seed=0,
     )  # fmt: skip
     scorer = model.target_builder
     if guide_target == "held":
@@ -74,7 +110,11 @@ def test_irp_guide_scores_every_candidate_with_its_target(prediction, guide_targ
         return th.stack([builder(r, model.actor_target, model.critic_target).target[:, 0] for r in rows])
 
     with th.no_grad():
-        candidates = [own, *uniform_actions(m * 12, own).reshape(m, 12, 4)]
+        if sampler == "lanes":
+            drawn = lane_actions(samples.ego.repeat(m, 1), samples.road.repeat(m, 1), model.world_spec)
+        else:
+            drawn = uniform_actions(m * 12, own)
+        candidates = [own, *drawn.reshape(m, 12, 4)]
         y = targets(scorer)
     best = y.argmax(0)
     for i in range(12):
@@ -89,7 +129,8 @@ def test_irp_guide_scores_every_candidate_with_its_target(prediction, guide_targ
 def test_irp_guide_option_trains_logs_saves_and_checks(tmp_path):
     model = IRP(
         "MlpPolicy", make_vec_env(exact_env, 1), prediction="rp", batch_size=16, learning_starts=20,
-        buffer_size=200, compile_targets=False, guide_candidates=2, guide_weight=0.5, guide_target="held", seed=0,
+        buffer_size=200, compile_targets=False, guide_candidates=2, guide_weight=0.5, guide_target="held",
+        guide_sampler="lanes", seed=0,
     )  # fmt: skip
     model.learn(30)
     model.train(gradient_steps=2, batch_size=16)  # records into the logger; learn() dumps at its end
@@ -98,10 +139,12 @@ def test_irp_guide_option_trains_logs_saves_and_checks(tmp_path):
     before = model.actor(th.zeros(1, model.observation_space.shape[0]))
     model.save(tmp_path / "m.zip")
     loaded = IRP.load(tmp_path / "m.zip")
-    assert (loaded.guide_candidates, loaded.guide_weight, loaded.guide_target) == (2, 0.5, "held")
+    assert (loaded.guide_candidates, loaded.guide_weight, loaded.guide_target, loaded.guide_sampler) == (
+        2, 0.5, "held", "lanes",
+    )  # fmt: skip
     th.testing.assert_close(loaded.actor(th.zeros(1, model.observation_space.shape[0])), before)
     bad_values = (("guide_candidates", -1), ("guide_candidates", 1.5), ("guide_weight", 0.0), ("guide_weight", "1"),
-                  ("guide_target", "rp"))  # fmt: skip
+                  ("guide_target", "rp"), ("guide_sampler", "lattice"))  # fmt: skip
     for key, bad in bad_values:
         with pytest.raises(InputError, match=key):
             IRP("MlpPolicy", make_vec_env(exact_env, 1), **{key: bad})

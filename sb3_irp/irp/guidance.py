@@ -23,14 +23,40 @@ horizon, the model's uncertainty settings), for IRP: its own target lets a candi
 re-planning period only (0.2 s in the paper's form) and then hands the rollout to ``pi'``, so a pass
 scores only as far as the current policy would continue it; a held goal is a whole manoeuvre, as the
 lattice planner scores them (``sb3_irp.policies.lattice``). The critic's target stays the model's own.
+
+``guide_sampler="lanes"`` draws the ``M`` candidates as the lattice's grid does, at random
+(:func:`lane_actions`): a uniform ``a_d`` ends a plan between two lanes almost surely, and a lane change
+into a free lane at speed (the pass in traffic) is a small corner of ``[-1, 1]^4``.
 """
 
 from __future__ import annotations
 
 import torch as th
 
+from sb3_irp.world import action_from_goal, goal_from_action, lane_index_bounds
+from sb3_irp.world.layout import G_D, ROAD_LANE_WIDTH, WorldSpec
+
 #: which target scores the candidates (``IRP(guide_target=...)``): the model's own, or RP's (goals held)
 GUIDE_TARGETS = ("own", "held")
+#: how the candidates are drawn (``IRP(guide_sampler=...)``): uniform actions, or lane-centre goals
+GUIDE_SAMPLERS = ("uniform", "lanes")
+
+
+def lane_actions(ego: th.Tensor, road: th.Tensor, spec: WorldSpec) -> th.Tensor:
+    """One random lane-centre action per row of ``ego [N, 9]``, ``road [N, 6]``: ``[N, 4]`` in ``[-1, 1]``.
+
+    ``a_T`` and ``a_v`` uniform in ``[-1, 1]`` (the goal's duration and end speed over their ranges),
+    ``a_s = 0`` (``s_target`` at the constant-acceleration distance, the lattice's offset 0), and the
+    action of ``d_target = k w`` with ``k`` uniform among the lanes inside the road
+    (:func:`~sb3_irp.world.lane_index_bounds`; clipped where a centre lies beyond the goal range).
+    """
+    u = th.rand((ego.shape[0], 3), device=ego.device, dtype=ego.dtype)
+    lo, hi = lane_index_bounds(road)
+    k = th.minimum(lo + th.floor(u[:, 0] * (hi - lo + 1.0)), hi)
+    zero = th.zeros_like(u[:, 0])
+    base = goal_from_action(th.stack([2.0 * u[:, 1] - 1.0, zero, zero, 2.0 * u[:, 2] - 1.0], dim=-1), ego, road, spec)
+    goal = th.cat([base[:, :G_D], (k * road[:, ROAD_LANE_WIDTH])[:, None], base[:, G_D + 1 :]], dim=-1)
+    return action_from_goal(goal, ego, road, spec).clamp(-1.0, 1.0)
 
 
 def best_candidates(y: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

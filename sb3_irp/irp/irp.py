@@ -34,7 +34,7 @@ from sb3_irp.common.validation import (
 )
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
 from sb3_irp.irp.counterfactual import FirstStep, first_step_of, rows_at_actions, uniform_actions, with_counterfactual_actions
-from sb3_irp.irp.guidance import GUIDE_TARGETS, best_candidates, guidance_loss
+from sb3_irp.irp.guidance import GUIDE_SAMPLERS, GUIDE_TARGETS, best_candidates, guidance_loss, lane_actions
 from sb3_irp.irp.targets import (
     INPUT_INFLATIONS,
     PREDICTIONS,
@@ -137,6 +137,11 @@ class IRP(DDPG):
         target; ``"held"`` RP's target with this model's uncertainty settings, each candidate goal held for
         the whole horizon (for IRP a candidate otherwise acts for one re-planning period only, and the
         search sees a pass only as far as ``pi'`` continues it). The same for RP.
+    :param guide_sampler: how the ``M`` candidates are drawn: ``"uniform"`` (default) uniformly in
+        ``[-1, 1]^4``; ``"lanes"`` with ``a_T`` and ``a_v`` uniform, ``a_s = 0`` (the constant-acceleration
+        distance) and ``d_target`` a lane centre drawn uniformly among the road's lanes: the lattice
+        planner's grid (``sb3_irp.policies.lattice``) sampled at random, where a uniform ``a_d`` rarely ends a
+        plan in another lane's centre (:func:`~sb3_irp.irp.guidance.lane_actions`).
     :param input_inflation: UP only: the boxes in the networks' inputs ``o_k`` at predicted steps.
         ``"propagated"`` (default, the paper's Algorithm 1) inflates them with the propagated covariance
         ``Sigma_k``, as the collision checks do; ``"observed"`` keeps the step-0 inflation ``Sigma_0`` that
@@ -182,6 +187,7 @@ class IRP(DDPG):
         guide_candidates: int = 0,
         guide_weight: float = 1.0,
         guide_target: str = "own",
+        guide_sampler: str = "uniform",
         input_inflation: str = "propagated",
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -206,6 +212,7 @@ class IRP(DDPG):
         check_count("guide_candidates", guide_candidates)
         check_positive("guide_weight", guide_weight)
         check_choice("guide_target", guide_target, GUIDE_TARGETS)
+        check_choice("guide_sampler", guide_sampler, GUIDE_SAMPLERS)
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
         check_choice("input_inflation", input_inflation, INPUT_INFLATIONS)
@@ -243,6 +250,7 @@ class IRP(DDPG):
         self.guide_candidates = int(guide_candidates)
         self.guide_weight = float(guide_weight)
         self.guide_target = guide_target
+        self.guide_sampler = guide_sampler
         self.input_inflation = input_inflation
         #: IRP re-planning period in policy steps (from ``replan_period``)
         self.replan_steps: int = 1
@@ -625,10 +633,14 @@ class IRP(DDPG):
     @th.no_grad()
     def _guide(self, samples: WorldReplayBufferSamples, own: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``(a_star [B, 4], gap [B])`` of :mod:`sb3_irp.irp.guidance`: the best of the actor's actions
-        ``own = pi(s) [B, 4]`` and ``guide_candidates`` uniform actions under the ``guide_target``, and its
-        gain over ``pi(s)``."""
-        b = samples.actions.shape[0]
-        candidates = th.cat([own, uniform_actions(self.guide_candidates * b, own)], dim=0)
+        ``own = pi(s) [B, 4]`` and ``guide_candidates`` actions drawn by the ``guide_sampler`` under the
+        ``guide_target``, and its gain over ``pi(s)``."""
+        b, m = samples.actions.shape[0], self.guide_candidates
+        if getattr(self, "guide_sampler", "uniform") == "lanes":  # models saved before the option: uniform
+            drawn = lane_actions(samples.ego.repeat(m, 1), samples.road.repeat(m, 1), self._world_spec).to(own.dtype)
+        else:
+            drawn = uniform_actions(m * b, own)
+        candidates = th.cat([own, drawn], dim=0)
         assert self._guide_builder is not None and self._first_step is not None
         rows = rows_at_actions(samples, candidates, self._first_step)
         y = self._guide_builder(rows, self.actor_target, self.critic_target).target.reshape(-1, b)

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from sb3_irp.world import action_from_goal, goal_from_action
-from sb3_irp.world.layout import ROAD_D_MAX, ROAD_D_MIN, ROAD_LANE_WIDTH, WorldSpec
+from sb3_irp.world import action_from_goal, goal_from_action, lane_index_bounds
+from sb3_irp.world.layout import ROAD_LANE_WIDTH, WorldSpec
 
 World = dict[str, np.ndarray]
 
@@ -35,12 +35,11 @@ def lane_centres(road: np.ndarray) -> np.ndarray:
     """Lateral offsets (m, target-lane ``d``) of the lane centres between the road edges ``D_MIN, D_MAX``.
 
     The target lane's centre is ``d = 0``; lanes are ``LANE_WIDTH`` apart, so the centres are the
-    multiples of the lane width that lie inside the road.
+    multiples of the lane width that lie inside the road (:func:`~sb3_irp.world.lane_index_bounds`).
     """
-    w = float(road[ROAD_LANE_WIDTH])
-    lo = int(np.ceil((float(road[ROAD_D_MIN]) + 0.5 * w) / w - 1e-6))
-    hi = int(np.floor((float(road[ROAD_D_MAX]) - 0.5 * w) / w + 1e-6))
-    return np.arange(lo, hi + 1, dtype=np.float64) * w
+    road = np.asarray(road, dtype=np.float64)
+    lo, hi = lane_index_bounds(road)
+    return np.arange(int(lo), int(hi) + 1, dtype=np.float64) * float(road[ROAD_LANE_WIDTH])
 
 
 class ReferencePolicy:

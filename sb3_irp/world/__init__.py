@@ -14,6 +14,7 @@ from sb3_irp.world.planner import (
     evaluate,
     goal_from_action,
     goal_range_d,
+    lane_index_bounds,
     plan,
     quintic_coefficients,
 )
@@ -45,6 +46,7 @@ __all__ = [
     "inflate_size",
     "inflate_world",
     "is_offroad",
+    "lane_index_bounds",
     "observe",
     "observe_slots",
     "plan",

@@ -37,6 +37,7 @@ from sb3_irp.world.layout import (
     G_T,
     ROAD_D_MAX,
     ROAD_D_MIN,
+    ROAD_LANE_WIDTH,
     WorldSpec,
 )
 
@@ -145,6 +146,16 @@ def goal_range_d(ego: Array, road: Array, spec: WorldSpec) -> tuple[Array, Array
     # a road narrower than the car still maps a_d = 0 to the lane centre
     zero = xp.zeros_like(half)
     return xp.minimum(d_lo, zero), xp.maximum(d_hi, zero)
+
+
+def lane_index_bounds(road: Array) -> tuple[Array, Array]:
+    """``(lo, hi)`` ``[...]`` (floats holding integers): the lanes whose centres lie between the road edges,
+    ``d = k w`` for ``lo <= k <= hi`` (``w`` the lane width, ``d = 0`` the target lane's centre)."""
+    xp = namespace(road)
+    w = road[..., ROAD_LANE_WIDTH]
+    lo = xp.ceil((road[..., ROAD_D_MIN] + 0.5 * w) / w - 1e-6)
+    hi = xp.floor((road[..., ROAD_D_MAX] - 0.5 * w) / w + 1e-6)
+    return lo, hi
 
 
 def goal_from_action(action: Array, ego: Array, road: Array, spec: WorldSpec) -> Array:
