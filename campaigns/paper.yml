@@ -19,12 +19,15 @@ methods:
   irp: {algo: irp}                     # IRP, at the YAML defaults
   irp_up: {algo: irp_up}               # IRP+UP, at the YAML defaults
   # The paper's IRP and IRP+UP: the YAML already re-plans at every predicted step (replan_period unset, the
-  # paper's form) but clips the bootstrap value (clip_bootstrap: true, not in the paper); these rows drop the
-  # clip, and IRP+UP's row inflates by the env's 2 sigma with one model for all participants (the YAML: 0.5
-  # sigma, parked cars without process noise). (The two critics of policy_kwargs are shared by every row,
-  # baselines included.)
-  irp_paper: {algo: irp, params: {clip_bootstrap: false}}
-  irp_up_paper: {algo: irp_up, params: {clip_bootstrap: false}, env_kwargs: {config: {k_sigma: 2.0, static_speed: 0.0}}}
+  # paper's form) but clips the bootstrap value (clip_bootstrap: true, not in the paper) and guides the actor by a
+  # search (guide_candidates: 4, not in the paper); these rows drop both, and IRP+UP's row inflates by the env's
+  # 2 sigma with one model for all participants (the YAML: 0.5 sigma, parked cars without process noise). (The
+  # two critics of policy_kwargs are shared by every row, baselines included.)
+  irp_paper: {algo: irp, params: {clip_bootstrap: false, guide_candidates: 0}}
+  irp_up_paper:
+    algo: irp_up
+    params: {clip_bootstrap: false, guide_candidates: 0}
+    env_kwargs: {config: {k_sigma: 2.0, static_speed: 0.0}}
   # SB3's n-step DDPG on goals (the paper's "N-step SARSA" prior art of RP): n = the 3-s horizon in 0.2-s steps.
   # SB3 2.9.2's DDPG takes n_steps and then builds its NStepReplayBuffer (no replay_buffer_class is set)
   ddpg_nstep: {algo: ddpg, params: {n_steps: 15}}
@@ -37,9 +40,9 @@ methods:
 scenarios: [irp-obstacles-v0, irp-traffic-v0, irp-lane-change-v0, irp-overtake-v0]
 seeds: [0, 1, 2, 3, 4]
 
-# the zoo configs' budget: 1e5 steps of 0.2 s (5.6 driving hours, the paper's 2e5 steps of 0.1 s), chosen so that
-# one run of any method takes at most 30 min on one core (docs/algorithm.md, "Policy period, networks and budget")
-budget: {n_timesteps: 100000}
+# the zoo configs' budget: 6e4 steps of 0.2 s (3.3 driving hours), chosen so that one run of any method takes at
+# most 30 min on one core (docs/algorithm.md, "Policy period, networks and budget")
+budget: {n_timesteps: 60000}
 
 # the test protocol (docs/usage.md, "Experiment protocol"): 200 episodes, episode i reset with seed 10000 + i
 evaluation: {episodes: 200, seed: 10000}

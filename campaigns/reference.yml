@@ -17,6 +17,6 @@ scenarios: [irp-obstacles-v0, irp-traffic-v0, irp-lane-change-v0, irp-overtake-v
 seeds: [0]
 
 # unused by reference policies; the campaign format requires it
-budget: {n_timesteps: 100000}
+budget: {n_timesteps: 60000}
 
 evaluation: {episodes: 200, seed: 10000}

@@ -12,10 +12,12 @@
 
 # scenario 1: lane following with static obstacles
 irp-obstacles-v0: &defaults
-  # budget: 1e5 environment steps at 5 Hz (5.6 driving hours, as the paper's 2e5 steps of 0.1 s)
-  # per scenario and seed, the same for all methods (the x axis of the paper's curves); chosen so that one run of any method takes at
-  # most 30 min on one core (docs/algorithm.md, "Policy period, networks and budget")
-  n_timesteps: !!float 1e5
+  # budget: 6e4 environment steps at 5 Hz (3.3 driving hours; the paper: 2e5 steps of 0.1 s, 5.6 h) per scenario
+  # and seed, the same for all methods (the x axis of the paper's curves): the most that keeps one run of the
+  # slowest method within 30 min on one core. IRP and IRP+UP with the search-guided actor took 11.9-14.8 min per
+  # 3e4 steps on the validation runs, two side by side on the 2 cores (docs/algorithm.md, "Policy period,
+  # networks and budget"); the guided methods' training success was still rising at 3e4 steps
+  n_timesteps: !!float 6e4
   policy: MlpPolicy
   # two hidden layers of 128 units (the DDPG paper's 400 and 300 cost 2-4x more per update and did not fit
   # the 30-min budget; the method study's runs used 128 x 128: results/validation/period); two critics
@@ -26,7 +28,7 @@ irp-obstacles-v0: &defaults
   # learning checks of the small budgets used
   learning_rate: !!float 1e-3
   # the whole budget fits: no transition is ever overwritten, so no method is favoured by forgetting
-  buffer_size: 100000
+  buffer_size: 60000
   batch_size: 128
   # 0.98 per 0.2-s step = 0.99 per 0.1-s step: the paper's discount per second (horizon ~10 s, about an episode)
   gamma: 0.98

@@ -13,10 +13,12 @@
 
 # scenario 1: lane following with static obstacles
 irp-obstacles-v0: &defaults
-  # budget: 1e5 environment steps at 5 Hz (5.6 driving hours, as the paper's 2e5 steps of 0.1 s)
-  # per scenario and seed, the same for all methods (the x axis of the paper's curves); chosen so that one run of any method takes at
-  # most 30 min on one core (docs/algorithm.md, "Policy period, networks and budget")
-  n_timesteps: !!float 1e5
+  # budget: 6e4 environment steps at 5 Hz (3.3 driving hours; the paper: 2e5 steps of 0.1 s, 5.6 h) per scenario
+  # and seed, the same for all methods (the x axis of the paper's curves): the most that keeps one run of the
+  # slowest method within 30 min on one core. IRP and IRP+UP with the search-guided actor took 11.9-14.8 min per
+  # 3e4 steps on the validation runs, two side by side on the 2 cores (docs/algorithm.md, "Policy period,
+  # networks and budget"); the guided methods' training success was still rising at 3e4 steps
+  n_timesteps: !!float 6e4
   policy: MlpPolicy
   # two hidden layers of 128 units (the DDPG paper's 400 and 300 cost 2-4x more per update and did not fit
   # the 30-min budget; the method study's runs used 128 x 128: results/validation/period); two critics
@@ -27,7 +29,7 @@ irp-obstacles-v0: &defaults
   # learning checks of the small budgets used
   learning_rate: !!float 1e-3
   # the whole budget fits: no transition is ever overwritten, so no method is favoured by forgetting
-  buffer_size: 100000
+  buffer_size: 60000
   batch_size: 128
   # 0.98 per 0.2-s step = 0.99 per 0.1-s step: the paper's discount per second (horizon ~10 s, about an episode)
   gamma: 0.98
@@ -60,12 +62,18 @@ irp-obstacles-v0: &defaults
   # bootstrap_candidates:16 turns them on
   counterfactual_actions: 0
   bootstrap_candidates: 0
-  # the search-guided actor (not in the paper) stays off until it is measured on scenarios 2 and 4 and fits the
-  # 30-min budget: with 4 candidates (scored as held goals for IRP and IRP+UP) on scenario 1 RP reached 56.0 % on
-  # 5 validation seeds (28.7 % without), IRP 63.3 % on 3 (2.2 %), IRP+UP 43.3 % on 3 (24.4 %), RP 35.6 % on scenario 3
-  # (24.4 %), for 1.3-1.5 times the training time: 30-48 min per 1e5 steps (results/validation/period/README.md, sixth
-  # slice). -params guide_candidates:4 "guide_target:'held'" turns it on
-  guide_candidates: 0
+  # the search-guided actor (not in the paper; docs/algorithm.md, "The search-guided actor"): every actor update
+  # also regresses pi(s) toward the best of pi(s) and 4 uniform goals as RP's target scores them (each goal held
+  # for the 3-s horizon; guide_target: held), weighted by its gain over pi(s); the critic's target and the
+  # deployed actor are the method's own. Mean validation success at 3e4 steps, guided against unguided on the
+  # same seeds: scenario 1, RP 56.0 % against 28.7 (5 seeds), IRP 63.3
+  # against 2.2, IRP+UP 43.3 against 24.4; scenario 2, RP 15.6 against 5.6, IRP+UP 8.9 against 2.2; scenario 3, RP
+  # 35.6 against 24.4, IRP 33.3 against 12.2, IRP+UP 27.8 against 10.0 (3 seeds unless named); scenario 4, IRP+UP
+  # 0 against 0 (the guided IRP 6.7),
+  # for 1.3-1.7 times the training time, which the 6e4-step budget pays (results/validation/period/README.md,
+  # sixth and seventh slices). -params guide_candidates:0 gives the paper's actor update
+  guide_candidates: 4
+  guide_target: held
   env_kwargs:
     config:
       # a decision every 0.2 s (the paper: 0.1 s): the same success as 10 Hz at the same driving time for
