@@ -636,7 +636,7 @@ class IRP(DDPG):
         ``own = pi(s) [B, 4]`` and ``guide_candidates`` actions drawn by the ``guide_sampler`` under the
         ``guide_target``, and its gain over ``pi(s)``."""
         b, m = samples.actions.shape[0], self.guide_candidates
-        if getattr(self, "guide_sampler", "uniform") == "lanes":  # models saved before the option: uniform
+        if self.guide_sampler == "lanes":
             drawn = lane_actions(samples.ego.repeat(m, 1), samples.road.repeat(m, 1), self._world_spec).to(own.dtype)
         else:
             drawn = uniform_actions(m * b, own)
