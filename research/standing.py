@@ -49,13 +49,13 @@ import numpy as np
 import torch as th
 
 import envs  # noqa: F401  (registers the gymnasium ids)
-from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBufferSamples
+from sb3_irp.irp.buffer import WORLD_KEYS
 from sb3_irp.irp.targets import min_q
 from sb3_irp.world import goal_from_action
 from sb3_irp.world.layout import EGO_S_DOT, G_D
 
 sys.path.insert(0, str(Path(__file__).parent))
-from target_sweep import first_reward  # noqa: E402  (the sibling script's first predicted reward)
+from target_sweep import per_state, worlds_at  # noqa: E402  (the sibling script's rows at a grid of actions)
 
 #: m: a lateral goal at least half a lane from the target lane's centre aims at a neighbouring lane
 PASSING_D = 2.0
@@ -93,33 +93,16 @@ def goal_plane(model, obs: np.ndarray, world: dict, grid: int) -> dict[str, th.T
     the lateral goal ``d_target`` (m) of every grid action ``[n, grid, grid]``."""
     spec = model.world_spec
     n = len(obs)
-    o = th.as_tensor(obs)
-    w = {k: th.as_tensor(np.asarray(v, dtype=np.float32)) for k, v in world.items()}
-    a_pi = model.actor(o)
+    a_pi = model.actor(th.as_tensor(obs))
     values = th.linspace(-1.0, 1.0, grid)
     a = a_pi[:, None, None, :].repeat(1, grid, grid, 1)
     a[..., 1] = values[None, :, None]
     a[..., 3] = values[None, None, :]
     a = th.cat([a.reshape(n, grid * grid, 4), a_pi[:, None]], dim=1)  # the policy's own action last
-    m = a.shape[1]
-    rep = lambda x: x.repeat_interleave(m, dim=0)  # noqa: E731
-    flat = a.reshape(-1, 4)
-    ego, others, mask, road = rep(w["ego"]), rep(w["others"]), rep(w["mask"]), rep(w["road"])
-    samples = WorldReplayBufferSamples(
-        rep(o),
-        flat,
-        rep(o),
-        th.zeros(n * m, 1),
-        first_reward(ego, flat, others, mask, road, spec),
-        None,
-        ego,
-        others,
-        mask,
-        road,
-    )
-    y = model.critic_targets(samples, model.actor_target, model.critic_target).target.reshape(n, m)
-    q = min_q(model.critic, rep(o), flat).reshape(n, m)
-    d = goal_from_action(flat, ego, road, spec)[:, G_D].reshape(n, m)
+    rows = worlds_at(obs, world, a, spec)
+    y = per_state(model.critic_targets(rows, model.actor_target, model.critic_target).target, n)
+    q = per_state(min_q(model.critic, rows.observations, rows.actions), n)
+    d = per_state(goal_from_action(rows.actions, rows.ego, rows.road, spec)[:, G_D], n)
     shape = (n, grid, grid)
     return {
         "q": q[:, :-1].reshape(shape),

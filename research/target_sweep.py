@@ -10,8 +10,9 @@ dimension over ``--grid`` values in ``[-1, 1]``, the others at ``pi(s)``. For ev
 line it evaluates:
 
 * the model's own critic target ``y(s, a)`` (``model.critic_targets``: RP, IRP or IRP+UP, bootstrap
-  clip included). The first reward ``r_t`` is the world model's prediction for the swept action on the
-  un-inflated world, because the env paid a reward only for the action that was taken;
+  clip included). The first reward ``r_t`` and whether the first step ends the episode are the world
+  model's prediction for the swept action on the un-inflated world, because the env paid a reward only
+  for the action that was taken (the learner's counterfactual rows, ``rows_at_actions``);
 * the online critic ``Q(s, a)`` (the minimum over its critics, as the target uses).
 
 Per dimension it prints (:func:`line_stats`) the mean over states of the spread ``max - min`` of ``y``
@@ -42,15 +43,28 @@ import torch as th
 
 import envs  # noqa: F401  (registers the gymnasium ids)
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
-from sb3_irp.irp.counterfactual import predicted_first_step
+from sb3_irp.irp.counterfactual import first_step_of, rows_at_actions
 from sb3_irp.irp.targets import min_q
 
 DIMS = ("T", "d", "s", "v")
 
 
-def first_reward(ego, action, others, mask, road, spec) -> th.Tensor:
-    """``R_{t, delta}`` the world model predicts for ``action`` (``[B, 1]``): one ``dt`` along its plan."""
-    return predicted_first_step(ego, others, mask, road, action, spec)[0][:, None]
+def worlds_at(obs: np.ndarray, world: dict, actions: th.Tensor, spec) -> WorldReplayBufferSamples:
+    """The states ``obs`` / ``world`` (``n`` rows) at ``actions [n, m, 4]``: ``m n`` rows laid out copy-major
+    (row ``j n + i`` is state ``i`` at ``actions[i, j]``; :func:`per_state` turns a result back into
+    ``[n, m]``), each with the first reward and termination the world model predicts for its action, as the
+    learner's counterfactual rows get them (:func:`sb3_irp.irp.counterfactual.rows_at_actions`)."""
+    n = actions.shape[0]
+    o = th.as_tensor(obs)
+    w = {k: th.as_tensor(np.asarray(v, dtype=np.float32)) for k, v in world.items()}
+    zeros = th.zeros(n, 1)
+    base = WorldReplayBufferSamples(o, actions[:, 0], o, zeros, zeros, None, w["ego"], w["others"], w["mask"], w["road"])
+    return rows_at_actions(base, actions.transpose(0, 1).reshape(-1, actions.shape[-1]), first_step_of(spec))
+
+
+def per_state(x: th.Tensor, n: int) -> th.Tensor:
+    """A ``[m n]`` result over :func:`worlds_at`'s copy-major rows as ``[n, m]`` (row: state, column: action)."""
+    return x.reshape(-1, n).T
 
 
 def line_stats(y: th.Tensor, q: th.Tensor, ends: th.Tensor, values: th.Tensor, anchor: th.Tensor) -> dict:
@@ -89,33 +103,17 @@ def target_sweep(model, obs: np.ndarray, world: dict, grid: int, rollout_model=N
     spec = model.world_spec
     nets = model if rollout_model is None else rollout_model
     n = len(obs)
-    o = th.as_tensor(obs)
-    w = {k: th.as_tensor(np.asarray(v, dtype=np.float32)) for k, v in world.items()}
-    a_pi = nets.actor(o)
+    a_pi = nets.actor(th.as_tensor(obs))
     values = th.linspace(-1.0, 1.0, grid)
-    rep = lambda x: x.repeat_interleave(grid, dim=0)  # noqa: E731  [n * grid, ...], grid-major per state
     out: dict[str, object] = {"states": n, "grid": grid}
     for j, name in enumerate(DIMS):
         a = a_pi.unsqueeze(1).repeat(1, grid, 1)
         a[:, :, j] = values
-        a = a.reshape(-1, 4)
-        ego, others, mask, road = rep(w["ego"]), rep(w["others"]), rep(w["mask"]), rep(w["road"])
-        samples = WorldReplayBufferSamples(
-            rep(o),
-            a,
-            rep(o),
-            th.zeros(n * grid, 1),
-            first_reward(ego, a, others, mask, road, spec),
-            None,
-            ego,
-            others,
-            mask,
-            road,
-        )
-        t = model.critic_targets(samples, nets.actor_target, nets.critic_target)
-        y = t.target.reshape(n, grid)
-        q = min_q(model.critic, rep(o), a).reshape(n, grid)
-        ends = (t.ended_collision | t.ended_offroad).reshape(n, grid)
+        rows = worlds_at(obs, world, a, spec)
+        t = model.critic_targets(rows, nets.actor_target, nets.critic_target)
+        y = per_state(t.target, n)
+        q = per_state(min_q(model.critic, rows.observations, rows.actions), n)
+        ends = per_state(t.ended_collision | t.ended_offroad, n)
         out[name] = line_stats(y, q, ends, values, a_pi[:, j])
     return out
 

@@ -138,8 +138,9 @@ def test_prediction_error_script_irp_predicts_the_exact_closed_loop(tmp_path, ca
 
 def test_target_sweep_matches_a_per_sample_reference():
     """research/target_sweep.py with a one-step RP target and a constant target critic ``C``: along every
-    action line ``y(s, a) = R_{t,dt}(a) + gamma C``, with ``R`` the world model's first reward, which a
-    per-sample numpy loop recomputes; the constant online critic is flat (spread 0, no correlation)."""
+    action line ``y(s, a) = R_{t,dt}(a) + gamma C`` (``R`` alone where the first step ends the episode), with
+    ``R`` the world model's first reward, which a per-sample numpy loop recomputes; the constant online
+    critic is flat (spread 0, no correlation)."""
     from sb3_irp.world import advance, goal_from_action, plan, reward
 
     module = load_script("target_sweep.py")
@@ -177,8 +178,8 @@ def test_target_sweep_matches_a_per_sample_reference():
                     a[j] = v
                     oth, mask, road = (world[k][i].astype(np.float64) for k in ("others", "mask", "road"))
                     ego1 = advance(ego, plan(ego, goal_from_action(a, ego, road, spec)), np.float64(spec.dt))
-                    r, _, _ = reward(ego, ego1, oth[:, 1], mask, road, spec)
-                    ys.append(float(r) + model.gamma * const)
+                    r, collided, offroad = reward(ego, ego1, oth[:, 1], mask, road, spec)
+                    ys.append(float(r) + model.gamma * const * (1.0 - float(collided | offroad)))  # no bootstrap after an end
                 ys = np.array(ys)
                 spreads.append(ys.max() - ys.min())
                 means.append(ys.mean())
