@@ -300,7 +300,7 @@ class IRP(DDPG):
                 "clip_bootstrap=True clips Q' at the largest return r_max / (1 - gamma), but this reward is unbounded "
                 "above (a positive penalty weight, or gamma >= 1): use clip_bootstrap=False"
             )
-        if getattr(self, "input_inflation", "propagated") != "propagated" and not self.uncertainty:
+        if self.input_inflation != "propagated" and not self.uncertainty:
             raise ValueError(
                 f"input_inflation={self.input_inflation!r} is an option of uncertainty propagation (uncertainty=True)"
             )
@@ -337,7 +337,7 @@ class IRP(DDPG):
             raise ValueError("IRP does not support optimize_memory_usage=True (WorldReplayBuffer)")
 
     def _replan_steps(self, spec: WorldSpec) -> int:
-        period = getattr(self, "replan_period", None)  # models saved before replan_period existed: None
+        period = self.replan_period
         if period is None:
             return 1
         if self.prediction != "irp":
@@ -381,13 +381,12 @@ class IRP(DDPG):
                 value_max=max_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
                 value_min=min_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
                 bootstrap_candidates=self.bootstrap_candidates,
-                # models saved before input_inflation existed: the paper's
-                input_inflation=getattr(self, "input_inflation", "propagated"),
+                input_inflation=self.input_inflation,
             )
 
         self._target_builder = builder(self.prediction, self.replan_steps)
         # a second builder only where it scores differently and is used
-        held = getattr(self, "guide_target", "own") == "held" and self.prediction != "rp" and self.guide_candidates > 0
+        held = self.guide_target == "held" and self.prediction != "rp" and self.guide_candidates > 0
         self._guide_builder = builder("rp", 1) if held else self._target_builder
         self._first_step = first_step_of(self._world_spec, compile=bool(self.compile_targets))
 
