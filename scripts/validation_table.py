@@ -107,6 +107,11 @@ def pct(x: float) -> str:
     return "-" if math.isnan(x) else f"{100 * x:.1f}"
 
 
+def minutes(x: float) -> str:
+    """Training minutes, ``-`` where not measured (a checkpoint's row of ``validation_checkpoints.py``)."""
+    return "-" if math.isnan(x) else f"{x:.1f}"
+
+
 def markdown(table: list[dict]) -> str:
     lines = [
         "| label | scenario | Hz | steps | seeds | success % (mean [95 % t]) | per seed | collision % | off-road % "
@@ -120,7 +125,7 @@ def markdown(table: list[dict]) -> str:
             f"| {r['label']} | {r['env']} | {r['policy_frequency'] or '?'} | {r['n_timesteps'] or '?'} | {r['seeds']} "
             f"| {pct(r['success_rate'])}{ci} | {', '.join(pct(s) for s in r['success_per_seed'])} "
             f"| {pct(r['collision_rate'])} | {pct(r['offroad_rate'])} | {pct(r['timeout_rate'])} "
-            f"| {r['avg_reward_per_step']:.3f} | {r['train_minutes']:.1f} |"
+            f"| {r['avg_reward_per_step']:.3f} | {minutes(r['train_minutes'])} |"
         )
     episodes = sorted({r["episodes"] for r in table})
     lines.append("")

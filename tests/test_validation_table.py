@@ -68,3 +68,48 @@ def test_missing_folder_is_a_one_line_error(tmp_path, capsys):
     write_cell(study, "rp5", "irp-obstacles-v0", 100, 0.5, 600.0, 5)
     assert vt.main([str(study), "--figure", "f", "rp5", "typo"]) == 2
     assert "unknown: ['typo']" in capsys.readouterr().err and not (study / "f.png").exists()
+
+
+def load_checkpoints_script():
+    path = ROOT / "scripts" / "validation_checkpoints.py"
+    spec = importlib.util.spec_from_file_location("validation_checkpoints", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_checkpoints_are_evaluated_once_into_their_own_label(tmp_path, capsys):
+    """scripts/validation_checkpoints.py: the checkpoints below a run's budget (not the final one) are
+    evaluated on the validation episodes into ``<label>@<n>``, with a runs.tsv row of budget ``n``; a second
+    call evaluates nothing; a run without checkpoints is reported; the table lists the checkpoint label."""
+    vc, vt = load_checkpoints_script(), load_script()
+    study, logs = tmp_path / "study", tmp_path / "logs"
+    for seed, success in ((100, 0.5), (101, 0.7)):
+        write_cell(study, "irpup", "irp-traffic-v0", seed, success, 1500.0, 5)
+    run = tmp_path / "run100"
+    run.mkdir()
+    for n in (30000, 60000, 15000):
+        (run / f"rl_model_{n}_steps.zip").write_bytes(b"")
+    (logs / "irpup").mkdir(parents=True)
+    (logs / "irpup" / "irp-traffic-v0_seed100.log").write_text(f"noise\nLog path: {run}\n")
+    calls = []
+
+    def fake_evaluate(argv):
+        calls.append(argv)
+        out = Path(argv[argv.index("-o") + 1])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        rates = dict(success_rate=0.25, collision_rate=0.0, offroad_rate=0.0, timeout_rate=0.75, off_lane_at_goal_rate=0)
+        out.write_text(json.dumps({**rates, "avg_reward_per_step": 0.1, "episodes": 30}))
+
+    written = vc.evaluate_checkpoints(study, "irpup", logs, 30, evaluate=fake_evaluate)
+    # write_cell's budget is 30000: only the 15000-step checkpoint lies below it
+    assert [p.relative_to(study).as_posix() for p in written] == ["irpup@15000/irp-traffic-v0/seed100.json"]
+    assert calls[0][:2] == ["--model", str(run / "rl_model_15000_steps.zip")] and "20000" in calls[0]
+    assert "seed 101: no checkpoints" in capsys.readouterr().err
+    assert vc.evaluate_checkpoints(study, "irpup", logs, 30, evaluate=fake_evaluate) == [] and len(calls) == 1
+    table = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study))}
+    row = table["irpup@15000"]
+    assert row["n_timesteps"] == 15000 and row["seeds"] == 1 and math.isnan(row["train_minutes"])
+    assert "| irpup@15000 | irp-traffic-v0 | 5 | 15000 | 1 | 25.0 |" in vt.markdown(list(table.values()))
+    assert table["irpup"]["n_timesteps"] == 30000 and table["irpup"]["seeds"] == 2
+    assert vc.main([str(tmp_path / "none"), "irpup", "--logs", str(logs)]) == 2
