@@ -19,6 +19,7 @@ envs = pytest.importorskip("envs")
 from exact import EXACT  # noqa: E402
 
 from sb3_irp import IRP  # noqa: E402
+from sb3_irp.world.layout import ROAD_V_DES  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 RESEARCH = (
@@ -28,6 +29,7 @@ RESEARCH = (
     "calibrate_uncertainty.py",
     "standing.py",
     "pass_feasible.py",
+    "pass_value.py",
 )
 
 
@@ -323,6 +325,32 @@ def test_pass_feasible_census_sees_a_blocked_neighbour_lane():
     none = module.census(states[:3], huge, checker, short)
     assert none["pass_feasible"] == 0.0 and none["stay_feasible"] == 0.0
     assert none["own_collides"] == 1.0
+
+
+def test_pass_value_steady_rewards_and_break_even():
+    """research/pass_value.py: the steady-state reward is ``no_collision exp(P / no_collision)`` with
+    ``P = w_d |d| + w_v |v - v_des|`` (no acceleration), and a pass that stays one lane over for the
+    break-even time is worth, summed step by step, what following forever is worth."""
+    module = load_script("pass_value.py")
+    env = gym.make("irp-traffic-v0", config={"policy_frequency": 5})
+    env.reset(seed=0)
+    spec, road = env.unwrapped.world_spec, env.unwrapped._road_vec.astype(np.float64)
+    env.close()
+    w, v_des = spec.reward, float(road[ROAD_V_DES])
+    for v, d in [(13.0, 0.0), (5.0, 0.0), (v_des, 4.0), (9.0, -1.5)]:
+        expected = w.no_collision * np.exp((w.d * abs(d) + w.v * abs(v - v_des)) / w.no_collision)
+        assert module.steady_reward(spec, road, v, d) == pytest.approx(expected, rel=1e-9)
+    follow, over, own, gamma, hz = 0.256, 0.225, 0.5, 0.98, 5
+    seconds = module.break_even_seconds(follow, over, own, gamma, hz)
+    n = seconds * hz
+    steps = np.arange(20000)
+    pass_value = np.sum(np.where(steps < n, over, own) * gamma**steps)  # n is not an integer: close to, not at
+    assert pass_value == pytest.approx(follow / (1 - gamma), abs=own - over)
+    below, above = int(np.floor(n)), int(np.ceil(n))
+    value = [np.sum(np.where(steps < k, over, own) * gamma**steps) for k in (below, above)]
+    assert value[0] >= follow / (1 - gamma) >= value[1]
+    assert module.break_even_seconds(0.2, 0.225, 0.5, gamma, hz) == float("inf")
+    assert module.break_even_seconds(0.6, 0.225, 0.5, gamma, hz) == 0.0
 
 
 def test_target_sweep_line_statistics():
