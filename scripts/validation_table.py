@@ -52,16 +52,26 @@ def read_runs(study: Path) -> dict[tuple[str, str, int], dict]:
         return runs
     for line in path.read_text().splitlines():
         when, commit, label, env, seed, n, seconds, command = line.split("\t")
-        freq = re.search(r"policy_frequency=(\d+)", command)
         runs[(label, env, int(seed))] = {
             "when": when,
             "commit": commit,
             "n_timesteps": int(n),
             "train_seconds": float(seconds),
-            "policy_frequency": int(freq.group(1)) if freq else 10,
+            "policy_frequency": policy_frequency(study / label / env / f"seed{seed}.json", command),
             "command": command,
         }
     return runs
+
+
+def policy_frequency(result: Path, command: str) -> int:
+    """The run's decisions per second: the env config its evaluation JSON records (the model's own, zoo
+    defaults included), else a ``policy_frequency=`` in its command, else the env's default 10."""
+    if result.is_file():
+        config = (json.loads(result.read_text()).get("env_kwargs") or {}).get("config") or {}
+        if "policy_frequency" in config:
+            return int(config["policy_frequency"])
+    freq = re.search(r"policy_frequency=(\d+)", command)
+    return int(freq.group(1)) if freq else 10
 
 
 def load_cells(study: Path) -> dict[tuple[str, str], dict[int, dict]]:

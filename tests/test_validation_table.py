@@ -60,6 +60,21 @@ def test_means_intervals_and_outputs(tmp_path):
     assert (study / "table.csv").read_text().splitlines()[0].startswith("label,env,policy_frequency")
 
 
+def test_policy_frequency_comes_from_the_evaluated_env_config(tmp_path):
+    """A run trained at the zoo's 5 Hz without a ``policy_frequency=`` in its command: the frequency (hence
+    the curves' driving hours) is the one its evaluation JSON records; without a JSON, the command's."""
+    table = load_script()
+    study = tmp_path / "period"
+    write_cell(study, "zoo", "irp-traffic-v0", 100, 0.5, 600.0, 10)
+    result = study / "zoo" / "irp-traffic-v0" / "seed100.json"
+    data = json.loads(result.read_text())
+    result.write_text(json.dumps({**data, "env_kwargs": {"config": {"policy_frequency": 5}}}))
+    assert table.read_runs(study)[("zoo", "irp-traffic-v0", 100)]["policy_frequency"] == 5
+    result.unlink()
+    assert table.read_runs(study)[("zoo", "irp-traffic-v0", 100)]["policy_frequency"] == 10
+    assert table.policy_frequency(result, "python -m sb3_irp.train --algo rp") == 10
+
+
 def test_missing_folder_is_a_one_line_error(tmp_path, capsys):
     vt = load_script()
     assert vt.main([str(tmp_path / "nope")]) == 2

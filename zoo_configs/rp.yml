@@ -15,9 +15,9 @@
 irp-obstacles-v0: &defaults
   # budget: 6e4 environment steps at 5 Hz (3.3 driving hours; the paper: 2e5 steps of 0.1 s, 5.6 h) per scenario
   # and seed, the same for all methods (the x axis of the paper's curves): the most that keeps one run of the
-  # slowest method within 30 min on one core. IRP and IRP+UP with the search-guided actor took 11.9-14.8 min per
-  # 3e4 steps on the validation runs, two side by side on the 2 cores (docs/algorithm.md, "Policy period,
-  # networks and budget"); the guided methods' training success was still rising at 3e4 steps
+  # slowest method within 30 min on one core. IRP+UP at these defaults (the slowest, with the search-guided actor)
+  # took 21-26 min per 6e4-step validation run, two side by side on the 2 cores, and gained -6 to +6 points of
+  # success over its own 3e4-step checkpoints (docs/algorithm.md, "Policy period, networks and budget")
   n_timesteps: !!float 6e4
   policy: MlpPolicy
   # two hidden layers of 128 units (the DDPG paper's 400 and 300 cost 2-4x more per update and did not fit
