@@ -2,7 +2,7 @@
 
     python research/pass_value.py --env irp-traffic-v0 --policy-frequency 5 --gamma 0.98
 
-The env's own reward (:func:`sb3_irp.world.reward`, the env's ``world_spec`` and road vector) is
+The env's own reward (:func:`sb3_irp.world.reward`, the env's ``world_spec`` and the road vector of its world) is
 evaluated on steady states (no acceleration, nobody near): the ego at speed ``v`` with lateral offset
 ``d`` from its target lane's centre earns the same reward ``r(v, d)`` every policy step. Printed:
 
@@ -30,10 +30,29 @@ import numpy as np
 
 import envs  # noqa: F401  (registers the scenarios)
 from sb3_irp.world import reward
-from sb3_irp.world.layout import EGO_D, EGO_DIM, EGO_LENGTH, EGO_S_DOT, EGO_WIDTH, OTHER_DIM, ROAD_LANE_WIDTH, ROAD_V_DES
+from sb3_irp.world.layout import (
+    EGO_D,
+    EGO_DIM,
+    EGO_LENGTH,
+    EGO_S_DOT,
+    EGO_WIDTH,
+    OTHER_DIM,
+    ROAD_LANE_WIDTH,
+    ROAD_V_DES,
+    WorldSpec,
+)
 
 
-def steady_reward(spec, road: np.ndarray, v: float, d: float) -> float:
+def scenario_world(env_id: str, config: dict) -> tuple[WorldSpec, np.ndarray]:
+    """The scenario's ``world_spec`` and its road vector (``info["world"]["road"]`` at reset, float64)."""
+    env = gym.make(env_id, config=config)
+    _, info = env.reset(seed=0)
+    spec = env.unwrapped.world_spec
+    env.close()
+    return spec, np.asarray(info["world"]["road"], dtype=np.float64)
+
+
+def steady_reward(spec: WorldSpec, road: np.ndarray, v: float, d: float) -> float:
     """The env's reward of one policy step at constant speed ``v`` (m/s) and offset ``d`` (m), nobody near."""
     ego = np.zeros(EGO_DIM)
     ego[EGO_S_DOT], ego[EGO_D], ego[EGO_LENGTH], ego[EGO_WIDTH] = v, d, 5.0, 2.0
@@ -73,10 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.0 < args.gamma < 1.0:
         parser.error("--gamma must be in (0, 1)")
     config = {"policy_frequency": args.policy_frequency, "prediction_steps": args.prediction_steps}
-    env = gym.make(args.env, config=config)
-    env.reset(seed=0)
-    spec, road = env.unwrapped.world_spec, env.unwrapped._road_vec.astype(np.float64)
-    env.close()
+    spec, road = scenario_world(args.env, config)
     g, hz, h = args.gamma, args.policy_frequency, args.prediction_steps
     v_des, lane = float(road[ROAD_V_DES]), float(road[ROAD_LANE_WIDTH])
     own = steady_reward(spec, road, v_des, 0.0)

@@ -26,7 +26,9 @@ from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
-CHECKPOINT = re.compile(r"rl_model_(\d+)_steps\.zip")
+sys.path.insert(0, str(Path(__file__).parent))
+from eval_checkpoints import checkpoints as run_checkpoints  # noqa: E402  (the sibling script's checkpoint finder)
+from validation_table import read_runs  # noqa: E402  (the one runs.tsv reader)
 
 
 def label_runs(study: Path, label: str) -> list[tuple[str, str, int, int, str]]:
@@ -35,12 +37,12 @@ def label_runs(study: Path, label: str) -> list[tuple[str, str, int, int, str]]:
     path = study / "runs.tsv"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file (run scripts/validation_run.sh first)")
-    runs = {}
-    for line in path.read_text().splitlines():
-        _, commit, row_label, env, seed, n, _, command = line.split("\t")
-        if row_label == label:
-            runs[(env, int(seed))] = (commit, env, int(seed), int(n), command)
-    return [runs[k] for k in sorted(runs)]
+    runs = read_runs(study)
+    return [
+        (r["commit"], env, seed, r["n_timesteps"], r["command"])
+        for (row_label, env, seed), r in sorted(runs.items())
+        if row_label == label
+    ]
 
 
 def run_folder(logs: Path, label: str, env: str, seed: int) -> Path | None:
@@ -54,8 +56,7 @@ def run_folder(logs: Path, label: str, env: str, seed: int) -> Path | None:
 
 def checkpoints(folder: Path, budget: int) -> list[tuple[int, Path]]:
     """``(steps, path)`` of the checkpoints in ``folder`` below ``budget`` env steps, in step order."""
-    found = [(int(m.group(1)), p) for p in folder.glob("rl_model_*_steps.zip") if (m := CHECKPOINT.fullmatch(p.name))]
-    return sorted((n, p) for n, p in found if n < budget)
+    return [(n, p) for n, p in run_checkpoints(folder).items() if n < budget]
 
 
 def evaluate_checkpoints(

@@ -332,10 +332,7 @@ def test_pass_value_steady_rewards_and_break_even():
     ``P = w_d |d| + w_v |v - v_des|`` (no acceleration), and a pass that stays one lane over for the
     break-even time is worth, summed step by step, what following forever is worth."""
     module = load_script("pass_value.py")
-    env = gym.make("irp-traffic-v0", config={"policy_frequency": 5})
-    env.reset(seed=0)
-    spec, road = env.unwrapped.world_spec, env.unwrapped._road_vec.astype(np.float64)
-    env.close()
+    spec, road = module.scenario_world("irp-traffic-v0", {"policy_frequency": 5})
     w, v_des = spec.reward, float(road[ROAD_V_DES])
     for v, d in [(13.0, 0.0), (5.0, 0.0), (v_des, 4.0), (9.0, -1.5)]:
         expected = w.no_collision * np.exp((w.d * abs(d) + w.v * abs(v - v_des)) / w.no_collision)
