@@ -255,6 +255,40 @@ def test_clip_bootstrap_bounds_a_diverged_target_critic():
     small_model(venv(positive, max_steps=20), gamma=0.99, clip_bootstrap=False)  # the paper's target: fine
 
 
+def test_cruise_floor_lifts_a_low_target_critic_and_is_saved(tmp_path):
+    """``bootstrap_floor="cruise"``: with a target critic at the reward's lowest return, every bootstrapped
+    value is ``gamma^H`` times the cruise value of the ego at the horizon's end
+    (``train/bootstrap_floored_frac`` high); the guide's held-goal builder has the same floor; the choice
+    survives save / load; an unknown name is a one-line error."""
+    from sb3_irp.common.errors import InputError
+    from sb3_irp.world import cruise_value
+
+    spec = spec_small()
+    model = small_model(venv(spec, max_steps=20), gamma=0.99, bootstrap_floor="cruise", guide_candidates=2,
+                        guide_target="held", replan_period=0.2)  # fmt: skip
+    assert model._guide_builder is not model._target_builder
+    assert model._guide_builder.bootstrap_floor == model._target_builder.bootstrap_floor == "cruise"
+    model.set_logger(configure(None, []))
+    model.learn(60)
+    with th.no_grad():
+        for q in model.critic_target.q_networks:
+            q[-1].weight.zero_()
+            q[-1].bias.fill_(min_return(spec, 0.99))
+    model.train(gradient_steps=1, batch_size=16)
+    assert 0.5 < model.logger.name_to_value["train/bootstrap_floored_frac"] <= 1.0
+    samples = model.replay_buffer.sample(64)
+    with th.no_grad():
+        out = model._target_builder(samples, model.actor_target, model.critic_target)
+    bootstrapped = out.bootstrap != 0
+    assert int(bootstrapped.sum()) > 0 and th.equal(out.floored, bootstrapped)
+    floor = cruise_value(out.ego_h, samples.road, spec, 0.99)
+    np.testing.assert_allclose(out.bootstrap[bootstrapped].numpy(), 0.99**5 * floor[bootstrapped].numpy(), rtol=1e-5)
+    model.save(tmp_path / "floored")
+    assert IRP.load(tmp_path / "floored", env=venv(spec, max_steps=20))._target_builder.bootstrap_floor == "cruise"
+    with pytest.raises(InputError, match="bootstrap_floor"):
+        small_model(bootstrap_floor="max")
+
+
 def test_learn_with_compiled_targets():
     """IRP's default path: the target pieces are torch.compiled (and equal eager, see test_irp_targets)."""
     model = small_model(venv(spec_small(True), max_steps=20), uncertainty=True, compile_targets=True, learning_starts=20)

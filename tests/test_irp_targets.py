@@ -15,6 +15,7 @@ from sb3_irp.common.envs import random_worlds
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
 from sb3_irp.irp.targets import TargetBuilder
 from sb3_irp.world import advance, goal_from_action, inflate_size, inflate_world, plan, reward
+from sb3_irp.world import layout as L
 from sb3_irp.world.layout import OTH_V_D, OTH_V_S, UncertaintyModel, WorldSpec, process_noise, transition_matrix
 
 th.set_num_threads(1)
@@ -93,6 +94,7 @@ def reference_target(
     orders=None,
     candidates=None,
     input_inflation="propagated",
+    cruise_floor=False,
 ):
     """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
     with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans; the
@@ -101,7 +103,9 @@ def reference_target(
     each observation fed to a network holds (slot order); ``candidates [M, 4]``: the greedy bootstrap's
     actions, the bootstrap value is then the best of ``pi'`` and them, before the clip). With
     ``input_inflation="observed"`` the observations fed to the networks inflate the boxes of step ``k``
-    with the covariances of step 0, the collision checks with those of step ``k``)."""
+    with the covariances of step 0, the collision checks with those of step ``k``). ``cruise_floor``: the
+    bootstrap value is at least the value of cruising on from the (collision-check) ego at ``h``, steady and
+    moved to ``d = 0`` if 3 s at its speed fit before the goal, on an empty road, for ever.)"""
     ego0 = samples.ego[i].numpy()
     others = samples.others[i].numpy()  # [N, H+1, 7]
     mask = samples.mask[i].numpy()
@@ -171,7 +175,15 @@ def reference_target(
         if collided or offroad:
             return y
     e_seen, o_seen = seen(egos[h], h, net=True)
-    return y + gamma**h * q(f(e_seen, o_seen))
+    value = q(f(e_seen, o_seen))
+    if cruise_floor:
+        e = seen(egos[h], h)[0].copy()
+        if road[L.ROAD_GOAL_S] - e[L.EGO_S] > 3.0 * abs(e[L.EGO_S_DOT]):
+            e[L.EGO_D] = 0.0
+        e[[L.EGO_D_DOT, L.EGO_D_DDOT, L.EGO_S_DDOT]] = 0.0
+        r_cruise, _, _ = reward(e, e, np.zeros((1, L.OTHER_DIM)), np.zeros(1), road, spec)
+        value = max(value, float(r_cruise) / (1.0 - gamma))
+    return y + gamma**h * value
 
 
 def _observed_at(samples, i, spec, k) -> list[int]:
@@ -298,6 +310,40 @@ def test_greedy_bootstrap_matches_reference(prediction):
     assert bool((out.target >= base.target - 1e-9).all()) and float((out.target - base.target).max()) > 1e-3
     with pytest.raises(ValueError, match="bootstrap_candidates"):
         TargetBuilder(spec, GAMMA, prediction, False, h, bootstrap_candidates=-1)
+
+
+@pytest.mark.parametrize("prediction,uncertainty", [("rp", False), ("irp", False), ("irp", True)])
+def test_cruise_floor_matches_reference(prediction, uncertainty):
+    """``bootstrap_floor="cruise"``: the bootstrap value is ``max(clip(Q'), V_cruise(e_H))``, as the per-sample
+    reference computes it from the world at the horizon's end; it never lowers a target, raises some and
+    leaves others (``floored`` flags exactly the raised ones among the bootstrapped); the cruise value is
+    that of the seen (inflated) ego under UP; bad names are refused."""
+    spec = WorldSpec(inflate_observation=uncertainty)
+    actor, small = make_nets(spec)
+
+    def critic(obs, action):  # values of either side of the cruise value (0 to 16.7 at gamma 0.97)
+        return tuple(12.0 * q for q in small(obs, action))
+
+    critic.parameters = small.parameters
+    samples = make_samples(spec, 48, seed=5)
+    h = 10
+    kw = dict(dtype=th.float64, value_max=30.0, value_min=-5.0)
+    floored = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, bootstrap_floor="cruise", **kw)
+    plain = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, **kw)
+    with th.no_grad():
+        out, base = floored(samples, actor, critic), plain(samples, actor, critic)
+    ref = [
+        reference_target(samples, i, actor, critic, spec, GAMMA, prediction, uncertainty, h, value_max=30.0,
+                         value_min=-5.0, cruise_floor=True)
+        for i in range(48)
+    ]  # fmt: skip
+    np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(ref), rtol=1e-5, atol=1e-5)
+    raised = (out.target - base.target)[:, 0] > 1e-9
+    assert bool((out.target >= base.target - 1e-9).all())
+    assert 0 < int(raised.sum()) < int((base.bootstrap != 0).sum())
+    assert bool((out.floored == raised).all()) and not bool(base.floored.any())
+    with pytest.raises(ValueError, match="bootstrap_floor"):
+        TargetBuilder(spec, GAMMA, prediction, uncertainty, h, bootstrap_floor="lattice")
 
 
 @pytest.mark.parametrize("prediction", ["rp", "irp"])

@@ -16,6 +16,7 @@ from sb3_irp.world import (
     action_from_goal,
     advance,
     boxes_overlap,
+    cruise_value,
     evaluate,
     features,
     goal_from_action,
@@ -369,6 +370,38 @@ def test_reward_matches_loop_reference():
     r_raw, _, _ = reward(ego, ego_next, others, mask, road, raw)
     assert np.all(r_raw <= r + 1e-12)  # exp(x) >= 1 + x on the road; an ending's penalties are dropped
     assert np.min(r_raw) < min(w.collision, w.offroad) - 1.0  # below anything the floored reward pays
+
+
+def test_cruise_value_closed_form_and_backends():
+    """``cruise_value``: at ``v_des`` in the target lane it is ``no_collision / (1 - gamma)``; elsewhere the
+    per-row value of the penalty sum written out (lateral offset and speed deficit only: the end state is
+    steady), with the car moved to ``d = 0`` only where ``return_time`` at its speed still fits before the
+    goal, and ``offroad / (1 - gamma)`` off the road; numpy and torch agree."""
+    rng = np.random.default_rng(12)
+    n, gamma, back = 512, 0.98, 3.0
+    ego = random_ego(rng, n)
+    ego[:, L.EGO_D] = rng.uniform(-7, 7, n)
+    ego[:, L.EGO_S] = rng.uniform(200, 300, n)  # the goal at 300 m: some rows have no room to return
+    road = np.broadcast_to(ROAD, (n, ROAD.shape[0]))
+    v = cruise_value(ego, road, SPEC, gamma, back)
+    w = SPEC.reward
+    moved = 0
+    for i in range(n):
+        e = ego[i]
+        d = 0.0 if 300.0 - e[L.EGO_S] > back * abs(e[L.EGO_S_DOT]) else e[L.EGO_D]
+        moved += d == 0.0
+        if not -6.0 <= d <= 6.0:
+            ref = w.offroad
+        else:
+            penalties = w.d * abs(d) + w.v * abs(e[L.EGO_S_DOT] - 13.89)
+            ref = w.no_collision * np.exp(max(penalties, w.penalty_floor) / w.no_collision)
+        assert v[i] == pytest.approx(ref / (1 - gamma), rel=1e-9), i
+    assert 0 < moved < n and np.sum(v < 0) > 0
+    vt = cruise_value(torch.tensor(ego), torch.tensor(road), SPEC, gamma, back)
+    np.testing.assert_allclose(vt.numpy(), v, rtol=1e-12)
+    steady = np.zeros(L.EGO_DIM)
+    steady[[L.EGO_S_DOT, L.EGO_LENGTH, L.EGO_WIDTH]] = 13.89, 5.0, 2.0
+    assert float(cruise_value(steady, ROAD, SPEC, gamma)) == pytest.approx(w.no_collision / (1 - gamma))
 
 
 def test_no_ending_pays_more_than_going_on():

@@ -36,6 +36,7 @@ from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferS
 from sb3_irp.irp.counterfactual import FirstStep, first_step_of, rows_at_actions, uniform_actions, with_counterfactual_actions
 from sb3_irp.irp.guidance import GUIDE_SAMPLERS, GUIDE_TARGETS, best_candidates, guidance_loss, lane_actions
 from sb3_irp.irp.targets import (
+    BOOTSTRAP_FLOORS,
     INPUT_INFLATIONS,
     PREDICTIONS,
     TargetBuilder,
@@ -129,6 +130,12 @@ class IRP(DDPG):
         ``Q'(o_H', pi'(o_H'))`` and ``Q'`` at ``M`` uniform actions (a greedy bootstrap, as in Q-learning over
         sampled actions); ``0`` (default) is the paper's ``pi'`` alone (:class:`~sb3_irp.irp.targets.TargetBuilder`).
         Not in the paper.
+    :param bootstrap_floor: ``"none"`` (default, the paper's bootstrap) or ``"cruise"``: the bootstrap value
+        is never taken below the value of cruising on at the horizon's end on a free road, back in the target
+        lane (:func:`~sb3_irp.world.reward.cruise_value`, the lattice planner's tail): a pass pays only after
+        the prediction horizon, and a ``Q'`` learned from a policy that follows does not know it
+        (:class:`~sb3_irp.irp.targets.TargetBuilder`). The guide's candidates are scored with the same floor.
+        Not in the paper.
     :param guide_candidates: ``M``: every actor update also regresses the actor toward the best of its own
         action and ``M`` uniform actions under the world-model target, weighted by the target's gain over its
         own (:mod:`sb3_irp.irp.guidance`). ``0`` (default) is DDPG's actor update. Not in the paper.
@@ -184,6 +191,7 @@ class IRP(DDPG):
         clip_bootstrap: bool = True,
         counterfactual_actions: int = 0,
         bootstrap_candidates: int = 0,
+        bootstrap_floor: str = "none",
         guide_candidates: int = 0,
         guide_weight: float = 1.0,
         guide_target: str = "own",
@@ -216,6 +224,7 @@ class IRP(DDPG):
         if replan_period is not None:
             check_seconds("replan_period", replan_period)
         check_choice("input_inflation", input_inflation, INPUT_INFLATIONS)
+        check_choice("bootstrap_floor", bootstrap_floor, BOOTSTRAP_FLOORS)
         super().__init__(
             policy=policy,
             env=env,
@@ -247,6 +256,7 @@ class IRP(DDPG):
         self.clip_bootstrap = clip_bootstrap
         self.counterfactual_actions = int(counterfactual_actions)
         self.bootstrap_candidates = int(bootstrap_candidates)
+        self.bootstrap_floor = bootstrap_floor
         self.guide_candidates = int(guide_candidates)
         self.guide_weight = float(guide_weight)
         self.guide_target = guide_target
@@ -382,6 +392,7 @@ class IRP(DDPG):
                 value_min=min_return(self._world_spec, self.gamma) if self.clip_bootstrap else None,
                 bootstrap_candidates=self.bootstrap_candidates,
                 input_inflation=self.input_inflation,
+                bootstrap_floor=self.bootstrap_floor,
             )
 
         self._target_builder = builder(self.prediction, self.replan_steps)
@@ -561,7 +572,7 @@ class IRP(DDPG):
 
         actor_losses, critic_losses = [], []
         target_means, target_maxes, target_mins, predicted_means = [], [], [], []
-        collision_fracs, offroad_fracs, clipped_fracs = [], [], []
+        collision_fracs, offroad_fracs, clipped_fracs, floored_fracs = [], [], [], []
         guide_gaps, guide_moved = [], []
         for _ in range(gradient_steps):
             self._n_updates += 1
@@ -611,6 +622,7 @@ class IRP(DDPG):
             collision_fracs.append(out.ended_collision.sum().item() / n_valid)
             offroad_fracs.append(out.ended_offroad.sum().item() / n_valid)
             clipped_fracs.append(out.clipped.sum().item() / n_valid)
+            floored_fracs.append(out.floored.sum().item() / n_valid)
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if len(actor_losses) > 0:
@@ -625,6 +637,8 @@ class IRP(DDPG):
         self.logger.record("train/predicted_offroad_frac", np.mean(offroad_fracs))
         if self.clip_bootstrap:
             self.logger.record("train/bootstrap_clipped_frac", np.mean(clipped_fracs))
+        if self.bootstrap_floor != "none":
+            self.logger.record("train/bootstrap_floored_frac", np.mean(floored_fracs))
         if guide_gaps:
             self.logger.record("train/guide_gap_mean", np.mean(guide_gaps))
             self.logger.record("train/guide_improved_frac", np.mean(guide_moved))

@@ -31,6 +31,11 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
   the critic's extrapolation error; with rewards ``<= r_max`` it bounds ``y`` by ``value_max`` too.
   ``value_min`` (the smallest return, finite with the reward's ``penalty_floor``) clips it from below
   in the same way: ``clamp(Q', value_min, value_max)``.
+* With ``bootstrap_floor="cruise"`` (not in the paper) the clipped bootstrap value is
+  ``max(Q', V_c(e_{H'}))``, ``V_c`` the value of cruising on from the ego at the horizon's end on a free
+  road (:func:`sb3_irp.world.reward.cruise_value`, the lattice planner's tail): the critic's
+  value of the end state is never taken below what steady driving at its speed, back in the target lane,
+  would pay with nobody around.
 * UP: ego and others at step ``k`` are Minkowski-inflated with the propagated covariances
   ``Sigma_k`` (``WorldSpec.covariances()[.][k]``; for participants at rest at ``t`` with
   ``UncertaintyModel.static_speed > 0``, ``WorldSpec.static_covariances()[k]``) both in the observation ``o_k`` fed to the
@@ -62,6 +67,7 @@ from sb3_irp.common.validation import check_choice, check_count
 from sb3_irp.irp.compiled import CompiledOrEager, SeenSignatures
 from sb3_irp.world import (
     advance,
+    cruise_value,
     goal_from_action,
     inflate_ego,
     inflate_others,
@@ -76,6 +82,8 @@ from sb3_irp.world.planner import Plan
 PREDICTIONS = ("rp", "irp")
 ROLLOUT_DTYPES = ("float32", "bfloat16")
 INPUT_INFLATIONS = ("propagated", "observed")
+#: the bootstrap's floor (``TargetBuilder(bootstrap_floor=...)``): none, or the cruise value
+BOOTSTRAP_FLOORS = ("none", "cruise")
 
 
 def min_q(critic, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -109,6 +117,7 @@ class TargetOutput(NamedTuple):
     obs_h: th.Tensor  # [B, obs_dim] the observation o_{H'} the bootstrap is evaluated at (for diagnostics)
     ego_h: th.Tensor  # [B, 9] the predicted ego at H' (Minkowski-inflated l, w under UP)
     clipped: th.Tensor  # bool: the bootstrap value Q'(o_H', .) was outside [value_min, value_max] and was clipped
+    floored: th.Tensor  # bool: the bootstrap value was the cruise floor (above the clipped Q'), bootstrap_floor="cruise"
 
 
 def seconds_to_steps(name: str, seconds: float, dt: float) -> int:
@@ -162,6 +171,13 @@ class TargetBuilder:
         (:meth:`draw_candidates`; each value the minimum over critics, then clipped); ``0`` (default) is the
         paper's ``pi'`` alone. A greedy bootstrap evaluates the horizon's end by the best action the critic
         knows rather than by what the current policy would do there (see :mod:`sb3_irp.irp.counterfactual`).
+    :param bootstrap_floor: ``"none"`` (default, the paper's bootstrap) or ``"cruise"``: the bootstrap
+        value is ``max(clip(Q'), V_c(e_{H'}))`` with ``V_c`` :func:`~sb3_irp.world.reward.cruise_value` of the
+        (seen) ego at the horizon's end. A pass in traffic pays only after the horizon, once the car is back
+        in its lane, and ``Q'`` learned from a policy that follows does not know it; the floor is the
+        lattice's tail, which made the lattice pass (``docs/scenarios.md``, "What the lattice needed").
+        It ignores everybody after the horizon, so it is optimistic where the road ahead is blocked; the
+        predicted collisions inside the horizon still end a plan without bootstrap.
     """
 
     #: the methods compiled when ``compile=True``: each fuses ~100-300 small tensor ops into a few C++
@@ -186,8 +202,11 @@ class TargetBuilder:
         value_min: float | None = None,
         bootstrap_candidates: int = 0,
         input_inflation: str = "propagated",
+        bootstrap_floor: str = "none",
     ):
         check_choice("prediction", prediction, PREDICTIONS)
+        check_choice("bootstrap_floor", bootstrap_floor, BOOTSTRAP_FLOORS)
+        self.bootstrap_floor = bootstrap_floor
         if not 1 <= int(horizon_steps) <= spec.prediction_steps:
             raise ValueError(f"horizon_steps must be in [1, {spec.prediction_steps}], got {horizon_steps}")
         self.spec = spec
@@ -347,6 +366,11 @@ class TargetBuilder:
             clipped = clipped | (q_h < self.value_min)
         if self.value_max is not None or self.value_min is not None:
             q_h = q_h.clamp(min=self.value_min, max=self.value_max)
+        floored = th.zeros_like(done)
+        if self.bootstrap_floor == "cruise":
+            floor = cruise_value(egos[:, -1], road, self.spec, self.gamma).to(q_h.dtype)
+            floored = floor > q_h
+            q_h = th.maximum(q_h, floor)
         if h > 1:
             rew, collided, offroad = reward(
                 egos[:, 1:h], egos[:, 2 : h + 1], others[:, 2 : h + 1], mask[:, None], road[:, None], self.spec
@@ -370,6 +394,7 @@ class TargetBuilder:
         bootstrap = th.where(boot_alive & valid, self.bootstrap_discount * q_h, zero)
         predicted = th.where(done, zero, predicted)
         clipped = clipped & boot_alive & valid
+        floored = floored & boot_alive & valid
         return (
             r0 + predicted + bootstrap,
             predicted,
@@ -378,6 +403,7 @@ class TargetBuilder:
             ended_offroad & valid,
             valid,
             clipped,
+            floored,
         )
 
     # ------------------------------------------------------------------ main
@@ -439,7 +465,7 @@ class TargetBuilder:
         r0 = samples.rewards[:, 0].to(dtype)
         done = samples.dones[:, 0] > 0.5
         candidates = self.draw_candidates(obs_h.shape[0], obs_h.device)
-        target, predicted, bootstrap, ended_collision, ended_offroad, valid, clipped = self.epilogue(
+        target, predicted, bootstrap, ended_collision, ended_offroad, valid, clipped, floored = self.epilogue(
             actor_target, critic_target, obs_h, egos, others, mask, road, r0, done, candidates
         )
         return TargetOutput(
@@ -452,4 +478,5 @@ class TargetBuilder:
             obs_h=obs_h,
             ego_h=egos[:, -1],
             clipped=clipped,
+            floored=floored,
         )

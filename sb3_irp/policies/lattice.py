@@ -55,10 +55,7 @@ from sb3_irp.world import Plan, advance, inflate_ego, inflate_others, plan, rewa
 from sb3_irp.world._xp import replace_fields
 from sb3_irp.world.layout import (
     EGO_D,
-    EGO_D_DDOT,
-    EGO_D_DOT,
     EGO_S,
-    EGO_S_DDOT,
     EGO_S_DOT,
     OTH_LENGTH,
     OTH_WIDTH,
@@ -66,6 +63,7 @@ from sb3_irp.world.layout import (
     ROAD_V_DES,
     WorldSpec,
 )
+from sb3_irp.world.reward import RETURN_TIME, cruise_value
 
 
 class Scores(NamedTuple):
@@ -103,7 +101,7 @@ class LatticePolicy(ReferencePolicy):
         margin_d: float = 0.5,
         headway: float = 0.4,
         tail: bool = True,
-        return_time: float = 3.0,
+        return_time: float = RETURN_TIME,
     ) -> None:
         if not times or not speeds or not offsets:
             raise ValueError("the lattice needs at least one time, speed and offset")
@@ -235,27 +233,15 @@ class LatticePolicy(ReferencePolicy):
         return Scores(actions, returns, first_end, term.any(axis=1), egos)
 
     def cruise_value(self, ego_h: np.ndarray, world: World, spec: WorldSpec) -> np.ndarray:
-        """``[N]`` value of the horizon's end: cruising on at the end speed for ever, ``g(e, e) / (1 - gamma)``
-        with ``e`` the end state with zero lateral motion and accelerations on a free road (the world
-        model's reward), moved to the target lane (``d = 0``) when there is still time to get there before
-        the goal (``return_time`` at the end speed), else left at its ``d`` (the success tolerance is
-        judged at the goal: a lane change that comes too late fails).
+        """``[N]`` value of the horizon's end: :func:`sb3_irp.world.reward.cruise_value` (cruising on at the
+        end speed for ever, in the target lane when there is ``return_time`` left to get there).
 
         Without it the score ends at the 3-s prediction horizon, where passing a slower leader costs as
         much as following it (the lateral term of the neighbour lane against the speed deficit) and
         pays only after the return to the lane, so the lattice follows slow leaders to the time limit.
-        The value does not stop at the goal: with positive rewards on the road a value that ends there
-        prefers arriving late, as a learner would with a terminal goal (``docs/architecture.md``,
-        "Episode semantics"). The measurements behind each choice: ``docs/scenarios.md``, "What the
-        lattice needed".
+        The measurements behind each choice: ``docs/scenarios.md``, "What the lattice needed".
         """
-        zero = np.zeros_like(ego_h[:, EGO_D])
-        room = float(world["road"][ROAD_GOAL_S]) - ego_h[:, EGO_S]
-        d = np.where(room > self.return_time * np.abs(ego_h[:, EGO_S_DOT]), zero, ego_h[:, EGO_D])
-        cruise = replace_fields(ego_h, {EGO_D: d, EGO_D_DOT: zero, EGO_D_DDOT: zero, EGO_S_DDOT: zero})
-        nobody = np.zeros((1, world["others"].shape[-1]), dtype=np.float32)
-        r, _, _ = reward(cruise, cruise, nobody, np.zeros(1, dtype=np.float32), world["road"], spec)
-        return np.asarray(r, dtype=np.float64) / (1.0 - min(self.gamma, 1.0 - 1e-6))
+        return np.asarray(cruise_value(ego_h, world["road"], spec, self.gamma, self.return_time), dtype=np.float64)
 
     def continuation(self, world: World, spec: WorldSpec) -> np.ndarray | None:
         """The action ``[4]`` that re-plans toward the last decision's absolute goal with ``dt`` less time

@@ -18,7 +18,7 @@ from sb3_irp.world.planner import (
     plan,
     quintic_coefficients,
 )
-from sb3_irp.world.reward import is_offroad, reward
+from sb3_irp.world.reward import cruise_value, is_offroad, reward
 from sb3_irp.world.uncertainty import (
     at_rest,
     inflate_ego,
@@ -36,6 +36,7 @@ __all__ = [
     "advance",
     "at_rest",
     "boxes_overlap",
+    "cruise_value",
     "ego_collides",
     "evaluate",
     "features",

@@ -23,18 +23,26 @@ uncertainty propagation.
 
 from __future__ import annotations
 
-from sb3_irp.world._xp import Array, namespace
+from sb3_irp.world._xp import Array, namespace, replace_fields
 from sb3_irp.world.collision import ego_collides
 from sb3_irp.world.layout import (
     EGO_D,
     EGO_D_DDOT,
+    EGO_D_DOT,
+    EGO_S,
     EGO_S_DDOT,
     EGO_S_DOT,
+    OTHER_DIM,
     ROAD_D_MAX,
     ROAD_D_MIN,
+    ROAD_GOAL_S,
     ROAD_V_DES,
     WorldSpec,
 )
+
+#: seconds of driving at the end speed that a return to the target lane is given before the goal
+#: (:func:`cruise_value`)
+RETURN_TIME = 3.0
 
 
 def is_offroad(ego: Array, road: Array) -> Array:
@@ -64,3 +72,30 @@ def reward(
         return r + xp.where(collided | offroad, end, xp.full_like(r, w.no_collision)), collided, offroad
     going_on = w.no_collision * xp.exp(xp.maximum(r, xp.full_like(r, w.penalty_floor)) / w.no_collision)
     return xp.where(collided | offroad, end, going_on), collided, offroad
+
+
+def cruise_value(ego: Array, road: Array, spec: WorldSpec, gamma: float, return_time: float = RETURN_TIME) -> Array:
+    """``[...]`` value of cruising on from ``ego [..., 9]`` for ever on a free road: ``g(e, e) / (1 - gamma)``.
+
+    ``e`` is ``ego`` with zero lateral speed and zero accelerations (steady driving at its speed
+    ``s_dot``, so no acceleration or jerk penalty), moved to the target lane's centre (``d = 0``) when
+    there is still room to get there before the goal (``GOAL_S - s > return_time * |s_dot|``), else
+    left at its ``d`` (the success tolerance is judged at the goal: a lane change that comes too late
+    fails). Nobody else is on the road, so ``g`` is the lateral-offset and speed-deficit terms alone;
+    an ``e`` off the road pays ``offroad`` at every step. The value does not stop at the goal: with
+    positive rewards on the road a value that ended there would prefer arriving late.
+
+    The lattice planner adds it to its candidates' scores at the horizon's end, and the learner's
+    critic target can take it as the bootstrap's floor (``IRP(bootstrap_floor="cruise")``): over a
+    3-s horizon a pass costs as much as following (the neighbour lane's offset term against the speed
+    deficit) and pays only after the return to the lane (``research/pass_value.py``).
+    """
+    xp = namespace(ego, road)
+    zero = xp.zeros_like(ego[..., EGO_D])
+    room = road[..., ROAD_GOAL_S] - ego[..., EGO_S]
+    d = xp.where(room > return_time * xp.abs(ego[..., EGO_S_DOT]), zero, ego[..., EGO_D])
+    cruise = replace_fields(ego, {EGO_D: d, EGO_D_DOT: zero, EGO_D_DDOT: zero, EGO_S_DDOT: zero}, xp)
+    nobody = xp.zeros_like(ego[..., None, :OTHER_DIM])  # [..., 1, OTHER_DIM], masked out
+    absent = xp.zeros_like(ego[..., None, EGO_D])  # [..., 1]
+    r, _, _ = reward(cruise, cruise, nobody, absent, road, spec)
+    return r / (1.0 - min(float(gamma), 1.0 - 1e-6))
