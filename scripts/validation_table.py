@@ -18,6 +18,10 @@ Reads ``<study>/<label>/<env>/seed<k>.json`` (``sb3_irp.evaluate`` on the valida
 ``--figure NAME LABEL...`` (repeatable) also draws ``<study>/NAME.png`` with those labels only (the full
 figure holds every label of the study).
 
+``--pair A B`` (repeatable) also prints, per scenario where labels ``A`` and ``B`` share seeds, the paired
+gain of ``A`` over ``B`` in success and collision rate: the mean over the common seeds of ``A - B`` (both
+trained on the same seed and evaluated on the same episodes) with its 95 % Student-t interval over seeds.
+
 ``--export-curves LOGS`` first reads the TensorBoard runs under ``LOGS/<label>/tensorboard`` and writes
 ``<study>/<label>/<env>/seed<k>_curve.csv`` (env steps, driving hours, reward per step, collision and
 success rate), small files that are committed so that the figure needs no TensorBoard folder.
@@ -91,6 +95,47 @@ def t_interval(values: list[float]) -> tuple[float, float]:
         return math.nan, math.nan
     mean, half = float(np.mean(values)), T95.get(n - 1, 1.96) * float(np.std(values, ddof=1)) / math.sqrt(n)
     return max(0.0, mean - half), min(1.0, mean + half)
+
+
+def paired_gains(cells: dict[tuple[str, str], dict[int, dict]], a: str, b: str) -> list[dict]:
+    """Per scenario where ``a`` and ``b`` share seeds: the common seeds, the per-seed and mean differences
+    ``a - b`` of the success and collision rates, and the 95 % t interval of each mean (unclipped; nan for
+    one seed)."""
+    out = []
+    for env in sorted({e for (label, e) in cells if label == a}):
+        seeds = sorted(set(cells.get((a, env), {})) & set(cells.get((b, env), {})))
+        if not seeds:
+            continue
+        row: dict = {"env": env, "seeds": seeds}
+        for key in ("success_rate", "collision_rate"):
+            diffs = [cells[(a, env)][s][key] - cells[(b, env)][s][key] for s in seeds]
+            half = (
+                T95.get(len(diffs) - 1, 1.96) * float(np.std(diffs, ddof=1)) / math.sqrt(len(diffs))
+                if len(diffs) > 1
+                else math.nan
+            )
+            mean = float(np.mean(diffs))
+            row[key] = {"per_seed": diffs, "mean": mean, "t95": (mean - half, mean + half)}
+        out.append(row)
+    return out
+
+
+def pairs_markdown(a: str, b: str, gains: list[dict]) -> str:
+    """The paired gains of ``a`` over ``b`` as a markdown table (points of percentage)."""
+
+    def points(x: float) -> str:
+        return "nan" if math.isnan(x) else f"{100 * x:+.1f}"
+
+    lines = [f"Paired gain of `{a}` over `{b}` (points; mean over the common seeds, 95 % t interval)", "",
+             "| env | seeds | success gain | per seed | collision gain |", "| --- | --- | --- | --- | --- |"]  # fmt: skip
+    for g in gains:
+        s, c = g["success_rate"], g["collision_rate"]
+        lines.append(
+            f"| {g['env']} | {', '.join(map(str, g['seeds']))} | {points(s['mean'])} [{points(s['t95'][0])}, "
+            f"{points(s['t95'][1])}] | {' / '.join(points(x) for x in s['per_seed'])} | {points(c['mean'])} "
+            f"[{points(c['t95'][0])}, {points(c['t95'][1])}] |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict) -> list[dict]:
@@ -236,6 +281,14 @@ def main(argv: list[str] | None = None) -> int:
         metavar=("NAME", "LABEL"),
         help="also draw <study>/NAME.png with the curves of the given labels only (repeatable)",
     )
+    parser.add_argument(
+        "--pair",
+        nargs=2,
+        action="append",
+        default=[],
+        metavar=("A", "B"),
+        help="also print the paired gain of label A over label B per scenario on their common seeds (repeatable)",
+    )
     args = parser.parse_args(argv)
     if not args.study.is_dir():
         print(f"validation_table: no such folder: {args.study}", file=sys.stderr)
@@ -246,7 +299,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"validation_table: no such log folder: {args.export_curves}", file=sys.stderr)
             return 2
         print(f"exported {export_curves(args.study, args.export_curves, runs)} curves")
-    table = rows(load_cells(args.study), runs)
+    cells = load_cells(args.study)
+    table = rows(cells, runs)
     if not table:
         print(f"validation_table: no seed<k>.json under {args.study}/<label>/<env>/", file=sys.stderr)
         return 2
@@ -258,9 +312,15 @@ def main(argv: list[str] | None = None) -> int:
         if not labels or unknown:
             print(f"validation_table: --figure {name} needs labels of {args.study}, unknown: {unknown}", file=sys.stderr)
             return 2
+    for a, b in args.pair:
+        if not {a, b} <= known:
+            print(f"validation_table: --pair {a} {b}: unknown labels {sorted({a, b} - known)}", file=sys.stderr)
+            return 2
     drew = plot_curves(args.study, args.study / "curves.png")
     figures = [f"{name}.png" for name, *labels in args.figure if plot_curves(args.study, args.study / f"{name}.png", labels)]
     print(markdown(table))
+    for a, b in args.pair:
+        print(pairs_markdown(a, b, paired_gains(cells, a, b)))
     print(f"wrote {args.study / 'table.md'}, table.csv" + (", curves.png" if drew else " (no curves)"), *figures, sep=", ")
     return 0
 

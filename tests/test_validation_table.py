@@ -75,6 +75,32 @@ def test_policy_frequency_comes_from_the_evaluated_env_config(tmp_path):
     assert table.policy_frequency(result, "python -m sb3_irp.train --algo rp") == 10
 
 
+def test_paired_gains_on_common_seeds(tmp_path, capsys):
+    """``--pair A B``: per scenario, the mean over the seeds both labels have of ``A - B`` with the paired t
+    interval (not the difference of two unpaired means); a label with no common seed in a scenario gives no
+    row; an unknown label is a one-line error."""
+    vt = load_script()
+    study = tmp_path / "study"
+    for seed, a, b in ((100, 0.6, 0.5), (101, 0.9, 0.5), (102, 0.3, 0.2)):
+        write_cell(study, "new", "irp-traffic-v0", seed, a, 600.0, 5)
+        write_cell(study, "old", "irp-traffic-v0", seed, b, 600.0, 5)
+    write_cell(study, "old", "irp-traffic-v0", 103, 0.0, 600.0, 5)  # not in "new": left out of the pairing
+    write_cell(study, "new", "irp-overtake-v0", 100, 0.5, 600.0, 5)  # no "old" here: no row
+    (gain,) = vt.paired_gains(vt.load_cells(study), "new", "old")
+    assert gain["env"] == "irp-traffic-v0" and gain["seeds"] == [100, 101, 102]
+    diffs = [0.1, 0.4, 0.1]
+    half = 4.303 * float(np.std(diffs, ddof=1)) / math.sqrt(3)
+    assert gain["success_rate"]["per_seed"] == pytest.approx(diffs)
+    assert gain["success_rate"]["mean"] == pytest.approx(0.2)
+    assert gain["success_rate"]["t95"] == pytest.approx((0.2 - half, 0.2 + half), abs=1e-3)
+    assert gain["collision_rate"]["mean"] == pytest.approx(-0.2)  # the synthetic collision rate is 1 - success
+    assert vt.main([str(study), "--pair", "new", "old"]) == 0
+    out = capsys.readouterr().out
+    assert "| irp-traffic-v0 | 100, 101, 102 | +20.0 [" in out and "+10.0 / +40.0 / +10.0" in out
+    assert vt.main([str(study), "--pair", "new", "nope"]) == 2
+    assert "unknown labels ['nope']" in capsys.readouterr().err
+
+
 def test_missing_folder_is_a_one_line_error(tmp_path, capsys):
     vt = load_script()
     assert vt.main([str(tmp_path / "nope")]) == 2
