@@ -14,7 +14,7 @@ from world_reference import reference_observation
 from sb3_irp.common.envs import random_worlds
 from sb3_irp.irp.buffer import WorldReplayBufferSamples
 from sb3_irp.irp.targets import TargetBuilder
-from sb3_irp.world import advance, goal_from_action, inflate_size, inflate_world, plan, reward
+from sb3_irp.world import advance, follow_value, goal_from_action, inflate_size, inflate_world, plan, reward
 from sb3_irp.world import layout as L
 from sb3_irp.world.layout import OTH_V_D, OTH_V_S, UncertaintyModel, WorldSpec, process_noise, transition_matrix
 
@@ -94,7 +94,7 @@ def reference_target(
     orders=None,
     candidates=None,
     input_inflation="propagated",
-    cruise_floor=False,
+    floor=None,
 ):
     """Plain-Python, one sample, one step at a time, numpy float64 world functions (paper's Algorithm 1;
     with ``replan_steps = c > 1`` the plan in force is kept for ``c`` steps before pi' re-plans; the
@@ -103,9 +103,11 @@ def reference_target(
     each observation fed to a network holds (slot order); ``candidates [M, 4]``: the greedy bootstrap's
     actions, the bootstrap value is then the best of ``pi'`` and them, before the clip). With
     ``input_inflation="observed"`` the observations fed to the networks inflate the boxes of step ``k``
-    with the covariances of step 0, the collision checks with those of step ``k``). ``cruise_floor``: the
+    with the covariances of step 0, the collision checks with those of step ``k``). ``floor="cruise"``: the
     bootstrap value is at least the value of cruising on from the (collision-check) ego at ``h``, steady and
-    moved to ``d = 0`` if 3 s at its speed fit before the goal, on an empty road, for ever.)"""
+    moved to ``d = 0`` if 3 s at its speed fit before the goal, on an empty road, for ever; ``"follow"``: at
+    least ``follow_value`` of that ego among the seen participants at ``h`` (tested against its own
+    written-out reference in ``test_world.py``).)"""
     ego0 = samples.ego[i].numpy()
     others = samples.others[i].numpy()  # [N, H+1, 7]
     mask = samples.mask[i].numpy()
@@ -176,7 +178,10 @@ def reference_target(
             return y
     e_seen, o_seen = seen(egos[h], h, net=True)
     value = q(f(e_seen, o_seen))
-    if cruise_floor:
+    if floor == "follow":
+        e, o = seen(egos[h], h)
+        value = max(value, float(follow_value(e, o, mask, road, spec, gamma)))
+    if floor == "cruise":
         e = seen(egos[h], h)[0].copy()
         if road[L.ROAD_GOAL_S] - e[L.EGO_S] > 3.0 * abs(e[L.EGO_S_DOT]):
             e[L.EGO_D] = 0.0
@@ -312,12 +317,16 @@ def test_greedy_bootstrap_matches_reference(prediction):
         TargetBuilder(spec, GAMMA, prediction, False, h, bootstrap_candidates=-1)
 
 
-@pytest.mark.parametrize("prediction,uncertainty", [("rp", False), ("irp", False), ("irp", True)])
-def test_cruise_floor_matches_reference(prediction, uncertainty):
-    """``bootstrap_floor="cruise"``: the bootstrap value is ``max(clip(Q'), V_cruise(e_H))``, as the per-sample
-    reference computes it from the world at the horizon's end; it never lowers a target, raises some and
-    leaves others (``floored`` flags exactly the raised ones among the bootstrapped); the cruise value is
-    that of the seen (inflated) ego under UP; bad names are refused."""
+@pytest.mark.parametrize(
+    "prediction,uncertainty,floor",
+    [("rp", False, "cruise"), ("irp", False, "cruise"), ("irp", True, "cruise"), ("rp", False, "follow"),
+     ("irp", True, "follow")],
+)  # fmt: skip
+def test_bootstrap_floor_matches_reference(prediction, uncertainty, floor):
+    """``bootstrap_floor="cruise"`` / ``"follow"``: the bootstrap value is ``max(clip(Q'), V(e_H))``, as the
+    per-sample reference computes it from the world at the horizon's end; it never lowers a target, raises
+    some and leaves others (``floored`` flags exactly the raised ones among the bootstrapped); the value is
+    that of the seen (inflated) ego (and participants) under UP; bad names are refused."""
     spec = WorldSpec(inflate_observation=uncertainty)
     actor, small = make_nets(spec)
 
@@ -328,13 +337,13 @@ def test_cruise_floor_matches_reference(prediction, uncertainty):
     samples = make_samples(spec, 48, seed=5)
     h = 10
     kw = dict(dtype=th.float64, value_max=30.0, value_min=-5.0)
-    floored = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, bootstrap_floor="cruise", **kw)
+    floored = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, bootstrap_floor=floor, **kw)
     plain = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, **kw)
     with th.no_grad():
         out, base = floored(samples, actor, critic), plain(samples, actor, critic)
     ref = [
         reference_target(samples, i, actor, critic, spec, GAMMA, prediction, uncertainty, h, value_max=30.0,
-                         value_min=-5.0, cruise_floor=True)
+                         value_min=-5.0, floor=floor)
         for i in range(48)
     ]  # fmt: skip
     np.testing.assert_allclose(out.target[:, 0].numpy(), np.array(ref), rtol=1e-5, atol=1e-5)
@@ -342,6 +351,12 @@ def test_cruise_floor_matches_reference(prediction, uncertainty):
     assert bool((out.target >= base.target - 1e-9).all())
     assert 0 < int(raised.sum()) < int((base.bootstrap != 0).sum())
     assert bool((out.floored == raised).all()) and not bool(base.floored.any())
+    if floor == "follow":  # the leaders matter in these worlds: not the free road's value
+        with th.no_grad():
+            free = TargetBuilder(spec, GAMMA, prediction, uncertainty, h, bootstrap_floor="cruise", **kw)(
+                samples, actor, critic
+            )
+        assert float((out.target - free.target).abs().max()) > 1e-3
     with pytest.raises(ValueError, match="bootstrap_floor"):
         TargetBuilder(spec, GAMMA, prediction, uncertainty, h, bootstrap_floor="lattice")
 

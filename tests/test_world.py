@@ -19,6 +19,7 @@ from sb3_irp.world import (
     cruise_value,
     evaluate,
     features,
+    follow_value,
     goal_from_action,
     inflate_size,
     observe,
@@ -402,6 +403,80 @@ def test_cruise_value_closed_form_and_backends():
     steady = np.zeros(L.EGO_DIM)
     steady[[L.EGO_S_DOT, L.EGO_LENGTH, L.EGO_WIDTH]] = 13.89, 5.0, 2.0
     assert float(cruise_value(steady, ROAD, SPEC, gamma)) == pytest.approx(w.no_collision / (1 - gamma))
+
+
+def reference_follow_value(e, others, mask, road, gamma, back=3.0):
+    """``follow_value`` of one ego, written out: leaders by a loop, the three continuations by name."""
+    w = SPEC.reward
+
+    def steady(d, v):  # one step's reward of steady driving, nobody around
+        if not road[L.ROAD_D_MIN] <= d <= road[L.ROAD_D_MAX]:
+            return w.offroad
+        penalties = w.d * abs(d) + w.v * abs(v - road[L.ROAD_V_DES])
+        return w.no_collision * math.exp(max(penalties, w.penalty_floor) / w.no_collision)
+
+    def leader(lane):  # (centre gap, speed, length) of the nearest present car ahead within half a lane
+        best = None
+        for o, m in zip(others, mask, strict=True):
+            ahead = o[L.OTH_S] - e[L.EGO_S]
+            if m > 0.5 and ahead > 0 and abs(o[L.OTH_D] - lane) < road[L.ROAD_LANE_WIDTH] / 2:
+                if best is None or ahead < best[0]:
+                    best = (ahead, o[L.OTH_V_S], o[L.OTH_LENGTH])
+        return best
+
+    g = 1.0 - gamma
+    d, v, room = e[L.EGO_D], abs(e[L.EGO_S_DOT]), road[L.ROAD_GOAL_S] - e[L.EGO_S]
+    own = leader(d)
+    v_a = v if own is None else min(v, max(own[1], 0.0))
+    in_target = abs(d) < road[L.ROAD_LANE_WIDTH] / 2
+    values = [steady(0.0 if in_target and room > back * v_a else d, v_a) / g]  # stay
+    if not in_target:
+        target = leader(0.0)
+        v_behind = v_a if target is None else min(v_a, max(target[1], 0.0))
+        if room > back * v_behind:
+            values.append(steady(0.0, v_behind) / g)  # back behind the target lane's leader
+        if target is not None and v_a - target[1] > 1e-3:  # past it, then back
+            t_past = max(target[0] + (target[2] + e[L.EGO_LENGTH]) / 2, 0.0) / (v_a - target[1])
+            if room > v_a * (t_past + back):
+                n = t_past / SPEC.dt
+                values.append((steady(d, v_a) * (1 - gamma**n) + gamma**n * steady(0.0, v_a)) / g)
+    return max(values)
+
+
+def test_follow_value_matches_reference_and_reduces_to_cruise_value():
+    """``follow_value`` against the written-out reference on random scenes (numpy and torch); with nobody
+    present it is the free road's ``cruise_value``; behind a slower leader in the target lane it is the
+    leader's speed's value, and a car one lane over that closes on it is worth more than following it."""
+    rng = np.random.default_rng(13)
+    n, gamma = 400, 0.98
+    ego, others, mask, road = random_scene(rng, n, k=6)
+    ego[:, L.EGO_D] = rng.choice([-4.0, 0.0, 4.0], n) + rng.uniform(-1.5, 1.5, n)
+    ego[:, L.EGO_S] = rng.uniform(0, 280, n)
+    others[..., L.OTH_S] = ego[:, None, L.EGO_S] + rng.uniform(-20, 40, (n, 6))
+    others[..., L.OTH_D] = rng.choice([-4.0, 0.0, 4.0], (n, 6)) + rng.uniform(-0.5, 0.5, (n, 6))
+    v = follow_value(ego, others, mask, road, SPEC, gamma)
+    ref = np.array([reference_follow_value(ego[i], others[i], mask[i], road[i], gamma) for i in range(n)])
+    np.testing.assert_allclose(v, ref, rtol=1e-9, atol=1e-9)
+    vt = follow_value(*(torch.tensor(x) for x in (ego, others, mask, road)), SPEC, gamma)
+    np.testing.assert_allclose(vt.numpy(), v, rtol=1e-12)
+    free = cruise_value(ego, road, SPEC, gamma)
+    np.testing.assert_allclose(follow_value(ego, others, np.zeros_like(mask), road, SPEC, gamma), free, rtol=1e-9)
+    assert np.sum(v < free - 1e-6) > n // 10  # leaders cost value (more only where slowing down behind one
+    # lets a car near the goal get back into its lane in time, which the free road's value does not try)
+    # one lane of traffic: a leader at 5 m/s 15 m ahead in the target lane
+    e = np.zeros(L.EGO_DIM)
+    e[[L.EGO_S_DOT, L.EGO_LENGTH, L.EGO_WIDTH]] = 10.0, 5.0, 2.0
+    lead = np.zeros((1, L.OTHER_DIM))
+    lead[0, [L.OTH_S, L.OTH_LENGTH, L.OTH_WIDTH, L.OTH_V_S]] = 15.0, 5.0, 2.0, 5.0
+    one = np.ones(1)
+    behind = float(follow_value(e, lead, one, ROAD, SPEC, gamma))
+    e_follow = e.copy()
+    e_follow[L.EGO_S_DOT] = 5.0
+    assert behind == pytest.approx(float(cruise_value(e_follow, ROAD, SPEC, gamma)))
+    beside = e.copy()
+    beside[L.EGO_D] = 4.0
+    passing = float(follow_value(beside, lead, one, ROAD, SPEC, gamma))
+    assert passing > behind and passing < float(cruise_value(e, ROAD, SPEC, gamma))
 
 
 def test_no_ending_pays_more_than_going_on():

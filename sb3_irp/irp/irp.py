@@ -130,12 +130,15 @@ class IRP(DDPG):
         ``Q'(o_H', pi'(o_H'))`` and ``Q'`` at ``M`` uniform actions (a greedy bootstrap, as in Q-learning over
         sampled actions); ``0`` (default) is the paper's ``pi'`` alone (:class:`~sb3_irp.irp.targets.TargetBuilder`).
         Not in the paper.
-    :param bootstrap_floor: ``"none"`` (default, the paper's bootstrap) or ``"cruise"``: the bootstrap value
-        is never taken below the value of cruising on at the horizon's end on a free road, back in the target
-        lane (:func:`~sb3_irp.world.reward.cruise_value`, the lattice planner's tail): a pass pays only after
-        the prediction horizon, and a ``Q'`` learned from a policy that follows does not know it
-        (:class:`~sb3_irp.irp.targets.TargetBuilder`). The guide's candidates are scored with the same floor.
-        Not in the paper.
+    :param bootstrap_floor: ``"none"`` (default, the paper's bootstrap), ``"cruise"`` or ``"follow"``.
+        ``"cruise"``: the bootstrap value is never taken below the value of cruising on at the horizon's end
+        on a free road, back in the target lane (:func:`~sb3_irp.world.reward.cruise_value`, the lattice
+        planner's tail): a pass pays only after the prediction horizon, and a ``Q'`` learned from a policy
+        that follows does not know it
+        (:class:`~sb3_irp.irp.targets.TargetBuilder`). ``"follow"``: the same with the predicted participants
+        at the horizon's end (:func:`~sb3_irp.world.reward.follow_value`: never faster than the leader of the
+        ego's lane; from another lane, back to the target lane behind its leader or once past it). The
+        guide's candidates are scored with the same floor. Not in the paper.
     :param guide_candidates: ``M``: every actor update also regresses the actor toward the best of its own
         action and ``M`` uniform actions under the world-model target, weighted by the target's gain over its
         own (:mod:`sb3_irp.irp.guidance`). ``0`` (default) is DDPG's actor update. Not in the paper.

@@ -35,7 +35,10 @@ Notation (``H'`` = ``horizon_steps``, ``dt`` the policy step, ``k`` indexes pred
   ``max(Q', V_c(e_{H'}))``, ``V_c`` the value of cruising on from the ego at the horizon's end on a free
   road (:func:`sb3_irp.world.reward.cruise_value`, the lattice planner's tail): the critic's
   value of the end state is never taken below what steady driving at its speed, back in the target lane,
-  would pay with nobody around.
+  would pay with nobody around. ``bootstrap_floor="follow"`` takes :func:`sb3_irp.world.reward.follow_value`
+  instead, the same steady driving behind the leaders of the predicted participants at ``H'`` (the ego
+  never faster than the leader of its lane; from another lane, back to the target lane behind its leader
+  or once past it).
 * UP: ego and others at step ``k`` are Minkowski-inflated with the propagated covariances
   ``Sigma_k`` (``WorldSpec.covariances()[.][k]``; for participants at rest at ``t`` with
   ``UncertaintyModel.static_speed > 0``, ``WorldSpec.static_covariances()[k]``) both in the observation ``o_k`` fed to the
@@ -68,6 +71,7 @@ from sb3_irp.irp.compiled import CompiledOrEager, SeenSignatures
 from sb3_irp.world import (
     advance,
     cruise_value,
+    follow_value,
     goal_from_action,
     inflate_ego,
     inflate_others,
@@ -82,8 +86,9 @@ from sb3_irp.world.planner import Plan
 PREDICTIONS = ("rp", "irp")
 ROLLOUT_DTYPES = ("float32", "bfloat16")
 INPUT_INFLATIONS = ("propagated", "observed")
-#: the bootstrap's floor (``TargetBuilder(bootstrap_floor=...)``): none, or the cruise value
-BOOTSTRAP_FLOORS = ("none", "cruise")
+#: the bootstrap's floor (``TargetBuilder(bootstrap_floor=...)``): none, the free road's cruise value, or
+#: the lane-level value among the predicted participants at the horizon's end
+BOOTSTRAP_FLOORS = ("none", "cruise", "follow")
 
 
 def min_q(critic, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
@@ -177,7 +182,10 @@ class TargetBuilder:
         in its lane, and ``Q'`` learned from a policy that follows does not know it; the floor is the
         lattice's tail, which made the lattice pass (``docs/scenarios.md``, "What the lattice needed").
         It ignores everybody after the horizon, so it is optimistic where the road ahead is blocked; the
-        predicted collisions inside the horizon still end a plan without bootstrap.
+        predicted collisions inside the horizon still end a plan without bootstrap. ``"follow"``: the floor
+        is :func:`~sb3_irp.world.reward.follow_value` among the (seen) predicted participants at ``H'``
+        instead: steady behind the leader of the ego's lane, or back in the target lane behind its leader or
+        once past it, whichever pays most.
     """
 
     #: the methods compiled when ``compile=True``: each fuses ~100-300 small tensor ops into a few C++
@@ -367,8 +375,12 @@ class TargetBuilder:
         if self.value_max is not None or self.value_min is not None:
             q_h = q_h.clamp(min=self.value_min, max=self.value_max)
         floored = th.zeros_like(done)
-        if self.bootstrap_floor == "cruise":
-            floor = cruise_value(egos[:, -1], road, self.spec, self.gamma).to(q_h.dtype)
+        if self.bootstrap_floor != "none":
+            if self.bootstrap_floor == "cruise":
+                floor = cruise_value(egos[:, -1], road, self.spec, self.gamma)
+            else:  # the participants at H' ([B, H'+1, N, 7] here)
+                floor = follow_value(egos[:, -1], others[:, h], mask, road, self.spec, self.gamma)
+            floor = floor.to(q_h.dtype)
             floored = floor > q_h
             q_h = th.maximum(q_h, floor)
         if h > 1:

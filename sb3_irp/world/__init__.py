@@ -18,7 +18,7 @@ from sb3_irp.world.planner import (
     plan,
     quintic_coefficients,
 )
-from sb3_irp.world.reward import cruise_value, is_offroad, reward
+from sb3_irp.world.reward import cruise_value, follow_value, is_offroad, reward
 from sb3_irp.world.uncertainty import (
     at_rest,
     inflate_ego,
@@ -40,6 +40,7 @@ __all__ = [
     "ego_collides",
     "evaluate",
     "features",
+    "follow_value",
     "goal_from_action",
     "goal_range_d",
     "inflate_ego",

@@ -29,13 +29,19 @@ from sb3_irp.world.layout import (
     EGO_D,
     EGO_D_DDOT,
     EGO_D_DOT,
+    EGO_LENGTH,
     EGO_S,
     EGO_S_DDOT,
     EGO_S_DOT,
+    OTH_D,
+    OTH_LENGTH,
+    OTH_S,
+    OTH_V_S,
     OTHER_DIM,
     ROAD_D_MAX,
     ROAD_D_MIN,
     ROAD_GOAL_S,
+    ROAD_LANE_WIDTH,
     ROAD_V_DES,
     WorldSpec,
 )
@@ -43,6 +49,8 @@ from sb3_irp.world.layout import (
 #: seconds of driving at the end speed that a return to the target lane is given before the goal
 #: (:func:`cruise_value`)
 RETURN_TIME = 3.0
+#: a stand-in for "no leader" distances and times in :func:`follow_value` (finite: no inf - inf in a batch)
+_FAR = 1e6
 
 
 def is_offroad(ego: Array, road: Array) -> Array:
@@ -94,8 +102,99 @@ def cruise_value(ego: Array, road: Array, spec: WorldSpec, gamma: float, return_
     zero = xp.zeros_like(ego[..., EGO_D])
     room = road[..., ROAD_GOAL_S] - ego[..., EGO_S]
     d = xp.where(room > return_time * xp.abs(ego[..., EGO_S_DOT]), zero, ego[..., EGO_D])
-    cruise = replace_fields(ego, {EGO_D: d, EGO_D_DOT: zero, EGO_D_DDOT: zero, EGO_S_DDOT: zero}, xp)
+    return steady_reward(ego, d, ego[..., EGO_S_DOT], road, spec) / (1.0 - min(float(gamma), 1.0 - 1e-6))
+
+
+def steady_reward(ego: Array, d: Array, speed: Array, road: Array, spec: WorldSpec) -> Array:
+    """``[...]`` the reward ``g(e, e)`` of one step of steady driving at lateral offset ``d`` and speed
+    ``speed`` (m, m/s; no lateral motion, no acceleration) on an empty road: the lateral-offset and
+    speed-deficit terms alone, or ``offroad`` off the road."""
+    xp = namespace(ego, d, speed, road)
+    zero = xp.zeros_like(ego[..., EGO_D])
+    steady = replace_fields(ego, {EGO_D: d, EGO_D_DOT: zero, EGO_D_DDOT: zero, EGO_S_DOT: speed, EGO_S_DDOT: zero}, xp)
     nobody = xp.zeros_like(ego[..., None, :OTHER_DIM])  # [..., 1, OTHER_DIM], masked out
     absent = xp.zeros_like(ego[..., None, EGO_D])  # [..., 1]
-    r, _, _ = reward(cruise, cruise, nobody, absent, road, spec)
-    return r / (1.0 - min(float(gamma), 1.0 - 1e-6))
+    r, _, _ = reward(steady, steady, nobody, absent, road, spec)
+    return r
+
+
+def lane_leader(ego: Array, lane_d: Array, others: Array, mask: Array, road: Array) -> tuple[Array, Array, Array]:
+    """``(gap, speed, length)``, each ``[...]``, of the nearest present participant ahead of ``ego [..., 9]``
+    (centre ahead of the ego's centre) whose centre lies within half a lane of ``lane_d`` (m), among
+    ``others [..., N, 7]`` with ``mask [..., N]``: the centre-to-centre distance (m), its longitudinal speed
+    (m/s) and its length (m); ``(_FAR, _FAR, 0)`` where the lane ahead is empty."""
+    xp = namespace(ego, lane_d, others, mask, road)
+    ahead = others[..., OTH_S] - ego[..., None, EGO_S]
+    half = 0.5 * road[..., None, ROAD_LANE_WIDTH]
+    leads = (mask > 0.5) & (ahead > 0.0) & (xp.abs(others[..., OTH_D] - lane_d[..., None]) < half)
+    far = xp.full_like(ahead, _FAR)
+    gap = xp.min(xp.where(leads, ahead, far), axis=-1)
+    nearest = leads & (ahead <= gap[..., None])
+    speed = xp.min(xp.where(nearest, others[..., OTH_V_S], far), axis=-1)
+    length = xp.max(xp.where(nearest, others[..., OTH_LENGTH], xp.zeros_like(ahead)), axis=-1)
+    return gap, speed, length
+
+
+def follow_value(
+    ego: Array,
+    others: Array,
+    mask: Array,
+    road: Array,
+    spec: WorldSpec,
+    gamma: float,
+    return_time: float = RETURN_TIME,
+) -> Array:
+    """``[...]`` value of driving on from ``ego [..., 9]`` among the participants ``others [..., N, 7]`` (at
+    the same instant, ``mask [..., N]``) under a lane-level model of the road ahead: :func:`cruise_value`
+    with the leaders taken into account.
+
+    Every car keeps its speed; the ego drives steadily, never faster than its own speed ``v`` nor than the
+    leader of its lane (:func:`lane_leader`), ``v_a = min(v, v_lead)``. Up to three continuations are
+    valued and the best one is taken:
+
+    * **stay**: steady at ``v_a`` in its lane for ever, ``g(d, v_a) / (1 - gamma)``. In the target lane
+      (``|d|`` below half a lane) the car is put at its centre, as :func:`cruise_value` does when there is
+      room before the goal; so following a leader is worth the leader's speed, not the ego's;
+    * **behind** (outside the target lane): back to the target lane's centre now, steady behind its leader
+      ``v_t``: ``g(0, min(v_a, v_t)) / (1 - gamma)`` (the leader faster than ``v_a`` or none: at ``v_a``);
+    * **past** (outside the target lane, closing on its leader): steady at ``v_a`` in its lane until the
+      bumpers are past the target lane's leader (the centre gap plus the two half-lengths, closed at
+      ``v_a - v_t``), then steady in the target lane's centre at ``v_a``:
+      ``g(d, v_a) (1 - gamma^n) / (1 - gamma) + gamma^n g(0, v_a) / (1 - gamma)``, ``n`` the policy steps
+      to get past.
+
+    A return counts only where it ends at least ``return_time`` at its speed before the goal (the success
+    tolerance is judged there); stay is always possible.
+
+    A pass in progress is so worth what it will earn once back in the lane, which neither steady state
+    alone says (following at 5 m/s pays 0.246 per step, the neighbour lane at ``v_des`` 0.225,
+    ``research/pass_value.py``), and driving up behind a slow leader is worth the leader's speed. The free
+    road's :func:`cruise_value` is the special case of no participants ahead. Nobody changes lanes or
+    speed, so it is a heuristic value, not a bound; used as the floor of the learner's bootstrap
+    (``IRP(bootstrap_floor="follow")``).
+    """
+    xp = namespace(ego, others, mask, road)
+    g = 1.0 - min(float(gamma), 1.0 - 1e-6)
+    d, v = ego[..., EGO_D], xp.abs(ego[..., EGO_S_DOT])
+    zero = xp.zeros_like(d)
+    _, v_lead, _ = lane_leader(ego, d, others, mask, road)
+    v_a = xp.minimum(v, xp.maximum(v_lead, zero))
+    in_target = xp.abs(d) < 0.5 * road[..., ROAD_LANE_WIDTH]
+    room = road[..., ROAD_GOAL_S] - ego[..., EGO_S]
+    centred = in_target & (room > return_time * v_a)
+    stay = steady_reward(ego, xp.where(centred, zero, d), v_a, road, spec) / g
+    # the target lane's leader (none: at _FAR ahead, at _FAR speed)
+    gap_t, v_t, len_t = lane_leader(ego, zero, others, mask, road)
+    outside = ~in_target
+    v_behind = xp.minimum(v_a, xp.maximum(v_t, zero))
+    behind = steady_reward(ego, zero, v_behind, road, spec) / g
+    value = xp.where(outside & (room > return_time * v_behind), xp.maximum(stay, behind), stay)
+    closing = v_a - v_t  # > 0 only with a slower leader
+    clear = xp.maximum(gap_t + 0.5 * (len_t + ego[..., EGO_LENGTH]), zero)
+    t_past = clear / xp.maximum(closing, xp.full_like(d, 1e-3))
+    possible = outside & (closing > 1e-3) & (room > v_a * (t_past + return_time))
+    discount = float(gamma) ** xp.minimum(t_past / spec.dt, xp.full_like(d, 1e4))
+    past = (
+        steady_reward(ego, d, v_a, road, spec) * (1.0 - discount) + discount * steady_reward(ego, zero, v_a, road, spec)
+    ) / g
+    return xp.where(possible, xp.maximum(value, past), value)
