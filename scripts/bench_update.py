@@ -28,6 +28,7 @@ from sb3_irp import IRP
 from sb3_irp.common.envs import FakeWorldEnv, random_worlds
 from sb3_irp.irp.guidance import GUIDE_TARGETS
 from sb3_irp.irp.irp import world_features
+from sb3_irp.irp.targets import BOOTSTRAP_FLOORS
 from sb3_irp.world.layout import WorldSpec
 
 
@@ -86,6 +87,7 @@ def build(args):
                 bootstrap_candidates=args.candidates,
                 guide_candidates=args.guide,
                 guide_target=args.guide_target,
+                bootstrap_floor=args.floor,
                 **kwargs,
             )
         fill(model.replay_buffer, worlds, obs, actions, rewards, dones, cfg is not None)
@@ -166,6 +168,7 @@ def main() -> None:
     parser.add_argument("--candidates", type=int, default=0, help="IRP models: bootstrap_candidates")
     parser.add_argument("--guide", type=int, default=0, help="IRP models: guide_candidates")
     parser.add_argument("--guide-target", choices=GUIDE_TARGETS, default="own", help="IRP models: guide_target")
+    parser.add_argument("--floor", choices=BOOTSTRAP_FLOORS, default="none", help="IRP models: bootstrap_floor")
     args = parser.parse_args()
     if args.counterfactual < 0 or args.candidates < 0 or args.guide < 0:
         parser.error("--counterfactual, --candidates and --guide must be >= 0")
@@ -177,7 +180,7 @@ def main() -> None:
         f"torch {th.__version__}, {th.get_num_threads()} thread(s), net_arch {args.net_arch}, "
         f"{args.n_critics} critic(s), batch {args.batch}, horizon {args.horizon} steps, "
         f"counterfactual_actions {args.counterfactual}, bootstrap_candidates {args.candidates}, "
-        f"guide_candidates {args.guide} ({args.guide_target})"
+        f"guide_candidates {args.guide} ({args.guide_target}), bootstrap_floor {args.floor}"
     )
     print(f"bytes per transition (per env): {bpt}")
     for model in models.values():  # warm-up

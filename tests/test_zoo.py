@@ -60,7 +60,7 @@ def test_zoo_configs_fair_and_complete():
     loaded = {algo: yaml.safe_load((config_dir() / f"{algo}.yml").read_text()) for algo in ZOO_ALGOS}
     varied = {"env_kwargs"}  # action type and uncertainty flag, checked below
     irp_only = {"horizon", "clip_bootstrap", "counterfactual_actions", "bootstrap_candidates", "guide_candidates",
-                "guide_target"}  # fmt: skip
+                "guide_target", "bootstrap_floor"}  # fmt: skip
     reference = loaded["irp_up"][SCENARIOS[0]]
     assert reference["policy_kwargs"] == "dict(net_arch=[128, 128], n_critics=2)" and reference["gamma"] == 0.98
     assert reference["noise_type"] == "ornstein-uhlenbeck" and reference["noise_tau"] == 1.0
@@ -77,6 +77,8 @@ def test_zoo_configs_fair_and_complete():
                 assert (hp["counterfactual_actions"], hp["bootstrap_candidates"]) == (0, 0), (algo, env)
                 # the search-guided actor is on, scored by held goals (sixth and seventh slices)
                 assert (hp["guide_candidates"], hp["guide_target"]) == (4, "held"), (algo, env)
+                # the bootstrap's floor among the predicted participants (ninth slice)
+                assert hp["bootstrap_floor"] == "follow", (algo, env)
             config = hp["env_kwargs"]["config"]
             assert config == {
                 "policy_frequency": 5,  # every method decides at the same rate, with 3-s predictions

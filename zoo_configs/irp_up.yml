@@ -80,6 +80,17 @@ irp-obstacles-v0: &defaults
   # sixth and seventh slices). -params guide_candidates:0 gives the paper's actor update
   guide_candidates: 4
   guide_target: held
+  # the bootstrap's floor (not in the paper; docs/algorithm.md, "The bootstrap floor"): the critic target's
+  # bootstrap value Q'(o_H) is never taken below the value of driving on steadily from the horizon's end among
+  # the predicted participants (sb3_irp.world.follow_value: behind the leader of the ego's lane, or back in the
+  # target lane behind its leader or once past it). A pass pays only after the 3-s horizon, and a Q' learned
+  # from a policy that follows does not know it. Mean validation success at 3e4 steps against the same
+  # defaults without it (3 seeds each): IRP+UP 78.9 against 47.8 (scenario 1), 24.4 against
+  # 8.9 (2), 33.3 against 28.9 (3), 56.7 against 0 (4), collisions on 4 24.4 against 6.7; RP 66.7 against
+  # 15.6 on 2; IRP 52.2 against 20.0 on 2. The free road's value (bootstrap_floor: cruise) rated driving up behind
+  # a slow leader at speed like a pass: RP 5.6 on 2 (results/validation/period/README.md, ninth slice).
+  # -params bootstrap_floor:'none' gives the paper's bootstrap
+  bootstrap_floor: follow
   env_kwargs:
     config:
       # a decision every 0.2 s (the paper: 0.1 s): the same success as 10 Hz at the same driving time for
