@@ -88,12 +88,17 @@ def load_cells(study: Path) -> dict[tuple[str, str], dict[int, dict]]:
     return cells
 
 
+def t_half(values: list[float]) -> float:
+    """Half-width of the 95 % Student-t interval of the mean of ``values`` (nan for one value)."""
+    n = len(values)
+    return T95.get(n - 1, 1.96) * float(np.std(values, ddof=1)) / math.sqrt(n) if n > 1 else math.nan
+
+
 def t_interval(values: list[float]) -> tuple[float, float]:
     """95 % Student-t interval of the mean (nan for one value), clipped to [0, 1]."""
-    n = len(values)
-    if n < 2:
+    if len(values) < 2:
         return math.nan, math.nan
-    mean, half = float(np.mean(values)), T95.get(n - 1, 1.96) * float(np.std(values, ddof=1)) / math.sqrt(n)
+    mean, half = float(np.mean(values)), t_half(values)
     return max(0.0, mean - half), min(1.0, mean + half)
 
 
@@ -109,12 +114,7 @@ def paired_gains(cells: dict[tuple[str, str], dict[int, dict]], a: str, b: str) 
         row: dict = {"env": env, "seeds": seeds}
         for key in ("success_rate", "collision_rate"):
             diffs = [cells[(a, env)][s][key] - cells[(b, env)][s][key] for s in seeds]
-            half = (
-                T95.get(len(diffs) - 1, 1.96) * float(np.std(diffs, ddof=1)) / math.sqrt(len(diffs))
-                if len(diffs) > 1
-                else math.nan
-            )
-            mean = float(np.mean(diffs))
+            mean, half = float(np.mean(diffs)), t_half(diffs)
             row[key] = {"per_seed": diffs, "mean": mean, "t95": (mean - half, mean + half)}
         out.append(row)
     return out

@@ -122,7 +122,7 @@ class TargetOutput(NamedTuple):
     obs_h: th.Tensor  # [B, obs_dim] the observation o_{H'} the bootstrap is evaluated at (for diagnostics)
     ego_h: th.Tensor  # [B, 9] the predicted ego at H' (Minkowski-inflated l, w under UP)
     clipped: th.Tensor  # bool: the bootstrap value Q'(o_H', .) was outside [value_min, value_max] and was clipped
-    floored: th.Tensor  # bool: the bootstrap value was the cruise floor (above the clipped Q'), bootstrap_floor="cruise"
+    floored: th.Tensor  # bool: the bootstrap value was the floor (above the clipped Q'), bootstrap_floor != "none"
 
 
 def seconds_to_steps(name: str, seconds: float, dt: float) -> int:
@@ -176,16 +176,16 @@ class TargetBuilder:
         (:meth:`draw_candidates`; each value the minimum over critics, then clipped); ``0`` (default) is the
         paper's ``pi'`` alone. A greedy bootstrap evaluates the horizon's end by the best action the critic
         knows rather than by what the current policy would do there (see :mod:`sb3_irp.irp.counterfactual`).
-    :param bootstrap_floor: ``"none"`` (default, the paper's bootstrap) or ``"cruise"``: the bootstrap
-        value is ``max(clip(Q'), V_c(e_{H'}))`` with ``V_c`` :func:`~sb3_irp.world.reward.cruise_value` of the
-        (seen) ego at the horizon's end. A pass in traffic pays only after the horizon, once the car is back
-        in its lane, and ``Q'`` learned from a policy that follows does not know it; the floor is the
-        lattice's tail, which made the lattice pass (``docs/scenarios.md``, "What the lattice needed").
-        It ignores everybody after the horizon, so it is optimistic where the road ahead is blocked; the
-        predicted collisions inside the horizon still end a plan without bootstrap. ``"follow"``: the floor
-        is :func:`~sb3_irp.world.reward.follow_value` among the (seen) predicted participants at ``H'``
-        instead: steady behind the leader of the ego's lane, or back in the target lane behind its leader or
-        once past it, whichever pays most.
+    :param bootstrap_floor: ``"none"`` (default, the paper's bootstrap), ``"cruise"`` or ``"follow"``.
+        ``"cruise"``: the bootstrap value is ``max(clip(Q'), V_c(e_{H'}))`` with ``V_c``
+        :func:`~sb3_irp.world.reward.cruise_value` of the (seen) ego at the horizon's end. A pass in
+        traffic pays only after the horizon, once the car is back in its lane, and ``Q'`` learned from a
+        policy that follows does not know it; the floor is the lattice's tail, which made the lattice pass
+        (``docs/scenarios.md``, "What the lattice needed"). It ignores everybody after the horizon, so it is
+        optimistic where the road ahead is blocked; the predicted collisions inside the horizon still end a
+        plan without bootstrap. ``"follow"``: the floor is :func:`~sb3_irp.world.reward.follow_value` among
+        the (seen) predicted participants at ``H'`` instead: steady behind the leader of the ego's lane, or
+        back in the target lane behind its leader or once past it, whichever pays most.
     """
 
     #: the methods compiled when ``compile=True``: each fuses ~100-300 small tensor ops into a few C++

@@ -102,7 +102,12 @@ def cruise_value(ego: Array, road: Array, spec: WorldSpec, gamma: float, return_
     zero = xp.zeros_like(ego[..., EGO_D])
     room = road[..., ROAD_GOAL_S] - ego[..., EGO_S]
     d = xp.where(room > return_time * xp.abs(ego[..., EGO_S_DOT]), zero, ego[..., EGO_D])
-    return steady_reward(ego, d, ego[..., EGO_S_DOT], road, spec) / (1.0 - min(float(gamma), 1.0 - 1e-6))
+    return steady_reward(ego, d, ego[..., EGO_S_DOT], road, spec) / _one_minus(gamma)
+
+
+def _one_minus(gamma: float) -> float:
+    """``1 - gamma``, kept above 1e-6: a steady per-step reward divided by it is its value for ever."""
+    return 1.0 - min(float(gamma), 1.0 - 1e-6)
 
 
 def steady_reward(ego: Array, d: Array, speed: Array, road: Array, spec: WorldSpec) -> Array:
@@ -174,7 +179,7 @@ def follow_value(
     (``IRP(bootstrap_floor="follow")``).
     """
     xp = namespace(ego, others, mask, road)
-    g = 1.0 - min(float(gamma), 1.0 - 1e-6)
+    g = _one_minus(gamma)
     d, v = ego[..., EGO_D], xp.abs(ego[..., EGO_S_DOT])
     zero = xp.zeros_like(d)
     _, v_lead, _ = lane_leader(ego, d, others, mask, road)
@@ -182,7 +187,8 @@ def follow_value(
     in_target = xp.abs(d) < 0.5 * road[..., ROAD_LANE_WIDTH]
     room = road[..., ROAD_GOAL_S] - ego[..., EGO_S]
     centred = in_target & (room > return_time * v_a)
-    stay = steady_reward(ego, xp.where(centred, zero, d), v_a, road, spec) / g
+    r_stay = steady_reward(ego, xp.where(centred, zero, d), v_a, road, spec)  # at d itself outside the target lane
+    stay = r_stay / g
     # the target lane's leader (none: at _FAR ahead, at _FAR speed)
     gap_t, v_t, len_t = lane_leader(ego, zero, others, mask, road)
     outside = ~in_target
@@ -194,7 +200,6 @@ def follow_value(
     t_past = clear / xp.maximum(closing, xp.full_like(d, 1e-3))
     possible = outside & (closing > 1e-3) & (room > v_a * (t_past + return_time))
     discount = float(gamma) ** xp.minimum(t_past / spec.dt, xp.full_like(d, 1e4))
-    past = (
-        steady_reward(ego, d, v_a, road, spec) * (1.0 - discount) + discount * steady_reward(ego, zero, v_a, road, spec)
-    ) / g
+    # only outside the target lane (possible), where r_stay is the reward at d
+    past = (r_stay * (1.0 - discount) + discount * steady_reward(ego, zero, v_a, road, spec)) / g
     return xp.where(possible, xp.maximum(value, past), value)
