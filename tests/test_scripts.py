@@ -30,6 +30,7 @@ RESEARCH = (
     "standing.py",
     "pass_feasible.py",
     "pass_value.py",
+    "collisions.py",
 )
 
 
@@ -325,6 +326,51 @@ def test_pass_feasible_census_sees_a_blocked_neighbour_lane():
     none = module.census(states[:3], huge, checker, short)
     assert none["pass_feasible"] == 0.0 and none["stay_feasible"] == 0.0
     assert none["own_collides"] == 1.0
+
+
+def test_collisions_classifies_the_overlapping_partners_by_their_state_a_step_earlier():
+    """research/collisions.py: only participants whose box overlaps the ego's at the crash are rows; each is
+    described by where it was at the decision before (ahead / behind in the ego's half lane, else side), by its
+    speed there (parked below the threshold) and by the ego's lateral speed then."""
+    from envs.vehicles import LANE_WIDTH
+    from sb3_irp.world.layout import (
+        EGO_D_DOT,
+        EGO_DIM,
+        EGO_LENGTH,
+        EGO_S,
+        EGO_S_DOT,
+        EGO_WIDTH,
+        OTH_D,
+        OTH_LENGTH,
+        OTH_S,
+        OTH_V_S,
+        OTH_WIDTH,
+    )
+
+    module = load_script("collisions.py")
+    ego = np.zeros(EGO_DIM)
+    ego[EGO_LENGTH], ego[EGO_WIDTH], ego[EGO_S_DOT] = 5.0, 2.0, 3.0
+
+    def other(s, d, v):
+        row = np.zeros(7)
+        row[OTH_S], row[OTH_D], row[OTH_LENGTH], row[OTH_WIDTH], row[OTH_V_S] = s, d, 5.0, 2.0, v
+        return row
+
+    ego0 = ego.copy()
+    ego0[EGO_S], ego0[EGO_D_DOT] = -1.0, 0.5
+    before = np.stack([other(5.0, 0.5, 0.0), other(-2.0, LANE_WIDTH, 6.0), other(50.0, 0.0, 0.0), other(-6.0, 0.0, 8.0)])
+    after = np.stack([other(4.5, 0.5, 0.0), other(-1.0, 1.5, 6.0), other(50.0, 0.0, 0.0), other(-9.0, 0.0, 8.0)])
+    rows = module.classify((ego0, before), (ego, after), parked_speed=0.5, lateral_speed=0.3)
+    assert [(r["partner"], r["where"]) for r in rows] == [("parked", "ahead"), ("moving", "side")]
+    assert all(r["ego_changing_lane"] for r in rows)
+    assert rows[0]["ds"] == pytest.approx(6.0) and rows[1]["dd"] == pytest.approx(LANE_WIDTH)
+    # the car behind, moved onto the ego, is a rear-end from behind; a slow ego lateral speed is no lane change
+    after[3, OTH_S] = -2.0
+    ego0[EGO_D_DOT] = 0.1
+    rows = module.classify((ego0, before), (ego, after), parked_speed=0.5, lateral_speed=0.3)
+    assert [(r["partner"], r["where"]) for r in rows] == [("parked", "ahead"), ("moving", "side"), ("moving", "behind")]
+    assert not any(r["ego_changing_lane"] for r in rows)
+    assert module.classify((ego0, before[:0]), (ego, after[:0]), 0.5, 0.3) == []
 
 
 def test_pass_value_steady_rewards_and_break_even():

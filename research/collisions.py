@@ -1,0 +1,132 @@
+"""What does a trained goal policy collide with? The partner and the geometry of each crash.
+
+    python research/collisions.py MODEL.zip --episodes 30 --json collisions.json
+
+With the bootstrap floor the learners pass, and collisions rose with the passes (overtaking: 24 % of
+the validation episodes for IRP+UP, `results/validation/period/README.md`, ninth and tenth slices).
+Wider boxes (``k_sigma``) are the lever only if the crashes are ones that an inflated box would have
+seen coming: a participant that drifts into a gap the ego planned through. A rear-end on a parked car
+or a crash with a car the ego cuts in front of asks for something else.
+
+The script drives the model's deterministic policy (on its training env config; ``--config`` overrides)
+through ``--episodes`` validation episodes (seeds from ``--seed``) and, at every collision, takes the
+*true* states the env hides behind its perception noise: the ego and every participant whose box
+overlaps it (``sb3_irp.world.collision.boxes_overlap``, the env's own test), one decision earlier too.
+Each crash is classified by the partner (``parked``: speed below ``--parked-speed`` m/s; else
+``moving``) and by where the partner was at the decision before the crash relative to the ego (Frenet,
+m): ``ahead`` (``ds > 0``, less than half a lane to the side), ``behind`` (``ds < 0``, same), or
+``side`` (half a lane or more to the side); and whether the ego was changing lanes then (``|d_dot|`` at
+least ``--lateral-speed`` m/s). Printed (and written with ``--json``): the counts per class and each
+crash's row (seed, step, partner speed, ego speed, ``ds``, ``dd``, ego ``d_dot``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+import envs  # noqa: F401  (registers the gymnasium ids)
+from envs.vehicles import LANE_WIDTH
+from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
+from sb3_irp.world.collision import boxes_overlap, ego_box, other_boxes
+from sb3_irp.world.layout import EGO_D, EGO_D_DOT, EGO_S, EGO_S_DOT, OTH_D, OTH_S, OTH_V_S
+
+
+def true_state(env) -> tuple[np.ndarray, np.ndarray]:
+    """``(ego [9], others [N, 7])``: the true Frenet states of the env's current world."""
+    base = env.unwrapped
+    return np.array(base._true_ego, dtype=np.float64), np.array(base._true_others(), dtype=np.float64)
+
+
+def classify(
+    before: tuple[np.ndarray, np.ndarray],
+    after: tuple[np.ndarray, np.ndarray],
+    parked_speed: float,
+    lateral_speed: float,
+) -> list[dict]:
+    """One row per participant that overlaps the ego in ``after``, described by its state in ``before``.
+
+    The participants keep their order between the two decisions (``participant_states`` has a fixed order).
+    """
+    ego, others = after
+    if others.shape[0] == 0:
+        return []
+    hit = boxes_overlap(ego_box(ego)[None, :], other_boxes(others))
+    ego0, others0 = before
+    rows = []
+    for k in np.flatnonzero(hit):
+        ds = float(others0[k, OTH_S] - ego0[EGO_S])
+        dd = float(others0[k, OTH_D] - ego0[EGO_D])
+        if abs(dd) >= 0.5 * LANE_WIDTH:
+            where = "side"
+        else:
+            where = "ahead" if ds > 0 else "behind"
+        speed = float(abs(others0[k, OTH_V_S]))
+        rows.append(
+            {
+                "partner": "parked" if speed < parked_speed else "moving",
+                "where": where,
+                "ego_changing_lane": bool(abs(ego0[EGO_D_DOT]) >= lateral_speed),
+                "partner_speed": speed,
+                "ego_speed": float(ego0[EGO_S_DOT]),
+                "ds": ds,
+                "dd": dd,
+                "ego_d_dot": float(ego0[EGO_D_DOT]),
+            }
+        )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    add_policy_arguments(parser, "a saved goal-action model (.zip)")
+    parser.add_argument("--parked-speed", type=float, default=0.5, help="m/s: a slower partner counts as parked")
+    parser.add_argument("--lateral-speed", type=float, default=0.3, help="m/s: the ego changes lanes above this |d_dot|")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error("--episodes must be at least 1")
+    model, env, env_id, _ = policy_and_env(args.model, args.untrained, args.env, args.config, args.seed)
+    crashes: list[dict] = []
+    episodes = 0
+    for i in range(args.episodes):
+        seed = args.seed + i
+        out = run_episode(model, env, seed, probe=true_state)
+        episodes += 1
+        if out["is_collision"]:
+            probes = out["probes"]
+            rows = classify(probes[-2], probes[-1], args.parked_speed, args.lateral_speed)
+            if not rows:  # touching at the substep but apart at the step's end: keep the episode counted
+                rows = [{"partner": "unknown", "where": "unknown", "ego_changing_lane": False}]
+            for row in rows:
+                crashes.append({"seed": seed, "step": out["length"], **row})
+        print(
+            f"\repisode {i + 1}/{args.episodes}: {len({c['seed'] for c in crashes})} with a collision", end="", file=sys.stderr
+        )
+    print(file=sys.stderr)
+    counts = Counter(f"{c['partner']} {c['where']}{' (ego changing lane)' if c['ego_changing_lane'] else ''}" for c in crashes)
+    summary = {
+        "model": args.model,
+        "env": env_id,
+        "episodes": episodes,
+        "first_seed": args.seed,
+        "episodes_with_collision": len({c["seed"] for c in crashes}),
+        "counts": dict(counts.most_common()),
+        "crashes": crashes,
+    }
+    print(f"{env_id}: {summary['episodes_with_collision']} of {episodes} episodes end in a collision")
+    for key, n in counts.most_common():
+        print(f"  {n:3d}  {key}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
