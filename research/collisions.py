@@ -18,6 +18,17 @@ m): ``ahead`` (``ds > 0``, less than half a lane to the side), ``behind`` (``ds 
 ``side`` (half a lane or more to the side); and whether the ego was changing lanes then (``|d_dot|`` at
 least ``--lateral-speed`` m/s). Printed (and written with ``--json``): the counts per class and each
 crash's row (seed, step, partner speed, ego speed, ``ds``, ``dd``, ego ``d_dot``).
+
+Each crash also says what the model's own world model knew at that last decision, from the perceived world
+the policy acted on (``info["world"]``) and the env's ``world_spec`` (the model's check: its inflation
+included), scored by the lattice's scorer without its margins (``LatticePolicy.score(margins=False)``, the
+learner's check): ``check_first_end``, the index of the first step of the policy's plan that the check
+predicts to collide or leave the road (``H`` if none; ``0``: the step that crashed); and
+``escape_feasible``, whether any of the lattice's candidate goals was free of both over the horizon there.
+``--look-back N`` gives both as lists over the last ``N`` decisions (the last one first), so that one
+sees when the crash became unavoidable and whether the policy's plans predicted it.
+A crash the check did not predict in its first step is a mismatch between the world model and the car
+(tracking, perception); one it predicted with a free candidate left is the policy's choice.
 """
 
 from __future__ import annotations
@@ -33,6 +44,7 @@ import numpy as np
 import envs  # noqa: F401  (registers the gymnasium ids)
 from envs.vehicles import LANE_WIDTH
 from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
+from sb3_irp.policies.lattice import LatticePolicy
 from sb3_irp.world.collision import boxes_overlap, ego_box, other_boxes
 from sb3_irp.world.layout import EGO_D, EGO_D_DOT, EGO_S, EGO_S_DOT, OTH_D, OTH_S, OTH_V_S
 
@@ -82,33 +94,51 @@ def classify(
     return rows
 
 
+def what_the_check_knew(world: dict, action: np.ndarray, spec, scorer: LatticePolicy) -> dict:
+    """At one decision: the first predicted collision / off-road step of ``action``'s plan under ``spec``'s
+    check (``H`` if none) and whether any lattice candidate is free of both over the horizon."""
+    own = scorer.score(world, spec, np.asarray(action, dtype=np.float32)[None], margins=False)
+    grid = scorer.score(world, spec, scorer.candidates(world, spec), margins=False)
+    return {"check_first_end": int(own.first_end[0]), "escape_feasible": bool(np.any(~grid.collides))}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_policy_arguments(parser, "a saved goal-action model (.zip)")
     parser.add_argument("--parked-speed", type=float, default=0.5, help="m/s: a slower partner counts as parked")
     parser.add_argument("--lateral-speed", type=float, default=0.3, help="m/s: the ego changes lanes above this |d_dot|")
+    parser.add_argument("--look-back", type=int, default=5, help="decisions before each crash to check")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error("--episodes must be at least 1")
+    if args.episodes < 1 or args.look_back < 1:
+        parser.error("--episodes and --look-back must be at least 1")
     model, env, env_id, _ = policy_and_env(args.model, args.untrained, args.env, args.config, args.seed)
+    spec, scorer = env.unwrapped.world_spec, LatticePolicy()
     crashes: list[dict] = []
     episodes = 0
     for i in range(args.episodes):
         seed = args.seed + i
-        out = run_episode(model, env, seed, probe=true_state)
+        out = run_episode(model, env, seed, probe=true_state, trace=True)
         episodes += 1
         if out["is_collision"]:
             probes = out["probes"]
             rows = classify(probes[-2], probes[-1], args.parked_speed, args.lateral_speed)
             if not rows:  # touching at the substep but apart at the step's end: keep the episode counted
                 rows = [{"partner": "unknown", "where": "unknown", "ego_changing_lane": False}]
+            back = range(1, min(args.look_back, out["length"]) + 1)
+            seen = [what_the_check_knew(out["worlds"][-k], out["actions"][-k], spec, scorer) for k in back]
+            knew = {key: [s[key] for s in seen] for key in ("check_first_end", "escape_feasible")}
             for row in rows:
-                crashes.append({"seed": seed, "step": out["length"], **row})
+                crashes.append({"seed": seed, "step": out["length"], **row, **knew})
         print(
             f"\repisode {i + 1}/{args.episodes}: {len({c['seed'] for c in crashes})} with a collision", end="", file=sys.stderr
         )
     print(file=sys.stderr)
+    horizon = spec.prediction_steps
+    unforeseen = sum(c["check_first_end"][0] > 0 for c in crashes)
+    trapped = sum(not c["escape_feasible"][0] for c in crashes)
+    # the earliest decision looked at: did the policy's plan then predict a crash within the horizon?
+    early_free = sum(c["check_first_end"][-1] >= horizon for c in crashes)
     counts = Counter(f"{c['partner']} {c['where']}{' (ego changing lane)' if c['ego_changing_lane'] else ''}" for c in crashes)
     summary = {
         "model": args.model,
@@ -117,11 +147,18 @@ def main(argv: list[str] | None = None) -> dict:
         "first_seed": args.seed,
         "episodes_with_collision": len({c["seed"] for c in crashes}),
         "counts": dict(counts.most_common()),
+        "unforeseen_by_check": unforeseen,
+        "no_free_candidate": trapped,
+        "look_back": args.look_back,
+        "plan_free_at_earliest": early_free,
         "crashes": crashes,
     }
     print(f"{env_id}: {summary['episodes_with_collision']} of {episodes} episodes end in a collision")
     for key, n in counts.most_common():
         print(f"  {n:3d}  {key}")
+    print(f"  the check did not predict the crashing step in {unforeseen} of {len(crashes)} crashes; "
+          f"no lattice goal was free there in {trapped}; {args.look_back} decisions earlier the policy's plan "
+          f"was predicted free over the horizon in {early_free}")  # fmt: skip
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=1))

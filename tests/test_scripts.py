@@ -373,6 +373,30 @@ def test_collisions_classifies_the_overlapping_partners_by_their_state_a_step_ea
     assert module.classify((ego0, before[:0]), (ego, after[:0]), 0.5, 0.3) == []
 
 
+def test_collisions_check_knew_a_box_on_the_ego_and_a_free_road():
+    """research/collisions.py ``what_the_check_knew``: on an empty road (every slot absent) the policy's
+    plan is free over the whole horizon and a free candidate exists; with one slot a 400-m box over the
+    whole road around the ego at every step, the plan collides in its first step and no candidate is free."""
+    from sb3_irp.policies.lattice import LatticePolicy
+    from sb3_irp.world.layout import EGO_S, OTH_D, OTH_LENGTH, OTH_S, OTH_WIDTH
+
+    module = load_script("collisions.py")
+    env = exact_env()
+    _, info = env.reset(seed=3)
+    spec, scorer = env.unwrapped.world_spec, LatticePolicy()
+    world = {k: np.array(v, copy=True) for k, v in info["world"].items()}
+    world["mask"][:] = 0
+    action = np.zeros(4, dtype=np.float32)
+    free = module.what_the_check_knew(world, action, spec, scorer)
+    assert free == {"check_first_end": world["others"].shape[1] - 1, "escape_feasible": True}
+    world["others"][0] = 0.0
+    world["others"][0, :, OTH_S] = world["ego"][EGO_S]
+    world["others"][0, :, OTH_D], world["others"][0, :, OTH_LENGTH], world["others"][0, :, OTH_WIDTH] = 0.0, 400.0, 40.0
+    world["mask"][0] = 1
+    blocked = module.what_the_check_knew(world, action, spec, scorer)
+    assert blocked == {"check_first_end": 0, "escape_feasible": False}
+
+
 def test_pass_value_steady_rewards_and_break_even():
     """research/pass_value.py: the steady-state reward is ``no_collision exp(P / no_collision)`` with
     ``P = w_d |d| + w_v |v - v_des|`` (no acceleration), and a pass that stays one lane over for the
