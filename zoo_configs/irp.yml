@@ -87,8 +87,10 @@ irp-obstacles-v0: &defaults
   # from a policy that follows does not know it. Mean validation success at 3e4 steps against the same
   # defaults without it (3 seeds each): IRP+UP 78.9 against 47.8 (scenario 1), 24.4 against
   # 8.9 (2), 33.3 against 28.9 (3), 56.7 against 0 (4), collisions on 4 24.4 against 6.7; RP 66.7 against
-  # 15.6 on 2; IRP 52.2 against 20.0 on 2. The free road's value (bootstrap_floor: cruise) rated driving up behind
-  # a slow leader at speed like a pass: RP 5.6 on 2 (results/validation/period/README.md, ninth slice).
+  # 15.6 on 2; IRP 52.2 against 20.0 on 2. On scenarios 1 / 3 / 4 (tenth slice): RP 85.6 / 42.2 / 48.9 against
+  # 70.0 / 35.6 / not run, IRP 74.4 / 30.0 / 52.2 against 63.3 / 33.3 / 6.7. The free road's value
+  # (bootstrap_floor: cruise) rated driving up behind a slow leader at speed like a pass: RP 5.6 on 2
+  # (results/validation/period/README.md, ninth and tenth slices).
   # -params bootstrap_floor:'none' gives the paper's bootstrap
   bootstrap_floor: follow
   env_kwargs:
