@@ -226,9 +226,20 @@ def export_curves(study: Path, logs: Path, runs: dict) -> int:
     return written
 
 
+def label_colors(labels: list[str]) -> dict[str, tuple[float, float, float, float]]:
+    """One colour per label, the same in every panel: matplotlib's ``tab10`` for up to 10 labels, ``tab20``
+    beyond (repeating after 20), in sorted label order."""
+    from matplotlib import colormaps
+
+    names = sorted(set(labels))
+    cmap = colormaps["tab10" if len(names) <= 10 else "tab20"]
+    return {name: cmap(i % cmap.N) for i, name in enumerate(names)}
+
+
 def plot_curves(study: Path, path: Path, labels: list[str] | None = None) -> list[str]:
     """Draw the training success curves of ``labels`` (all labels with curves when ``None``) to ``path``, one
-    panel per scenario with its legend below it; return the labels drawn (none: nothing written)."""
+    panel per scenario with its legend below it, each label in one colour across the panels; return the labels
+    drawn (none: nothing written)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -245,6 +256,7 @@ def plot_curves(study: Path, path: Path, labels: list[str] | None = None) -> lis
     if not curves:
         return []
     envs = sorted({env for _, env in curves})
+    colors = label_colors([label for label, _ in curves])
     most = max(sum(e == env for _, e in curves) for env in envs)
     rows_of_legend = math.ceil(most / 2)
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 3.6 + 0.2 * rows_of_legend), squeeze=False)
@@ -255,8 +267,8 @@ def plot_curves(study: Path, path: Path, labels: list[str] | None = None) -> lis
             end = min(h[-1] for h, _ in runs)
             grid = np.linspace(0, end, 200)
             ys = np.stack([np.interp(grid, h, y) for h, y in runs])
-            line = ax.plot(grid, ys.mean(0), label=f"{label} ({len(runs)} seeds)")[0]
-            ax.fill_between(grid, ys.min(0), ys.max(0), color=line.get_color(), alpha=0.2)
+            ax.plot(grid, ys.mean(0), color=colors[label], label=f"{label} ({len(runs)} seeds)")
+            ax.fill_between(grid, ys.min(0), ys.max(0), color=colors[label], alpha=0.2)
         ax.set_title(env)
         ax.set_xlabel("driving hours (env steps / policy frequency)")
         ax.set_ylabel("training success rate (last 100 episodes)")

@@ -154,3 +154,25 @@ def test_checkpoints_are_evaluated_once_into_their_own_label(tmp_path, capsys):
     assert "| irpup@15000 | irp-traffic-v0 | 5 | 15000 | 1 | 25.0 |" in vt.markdown(list(table.values()))
     assert table["irpup"]["n_timesteps"] == 30000 and table["irpup"]["seeds"] == 2
     assert vc.main([str(tmp_path / "none"), "irpup", "--logs", str(logs)]) == 2
+
+
+def test_a_label_has_one_colour_in_every_panel(tmp_path, monkeypatch):
+    """The figure's colour is the label's, not the line's position in a panel: ``b`` is the first line of
+    the traffic panel and the second of the obstacles panel, and has the same colour in both."""
+    vt = load_script()
+    study = tmp_path / "study"
+    write_cell(study, "a", "irp-obstacles-v0", 100, 0.5, 600.0, 5)
+    write_cell(study, "b", "irp-obstacles-v0", 100, 0.6, 600.0, 5)
+    write_cell(study, "b", "irp-traffic-v0", 100, 0.7, 600.0, 5)
+    figures = []
+    monkeypatch.setattr(vt, "save_figure", lambda fig, path: figures.append(fig))
+    assert vt.plot_curves(study, tmp_path / "c.png") == ["a", "b"]
+    colour = {}
+    for ax in figures[0].axes:
+        for line in ax.get_lines():
+            label = line.get_label().split(" ")[0]
+            colour.setdefault(label, set()).add(tuple(line.get_color()))
+    assert colour.keys() == {"a", "b"} and all(len(c) == 1 for c in colour.values())
+    assert colour["a"] != colour["b"]
+    many = vt.label_colors([f"l{i}" for i in range(15)])
+    assert len(set(many.values())) == 15 and many == vt.label_colors([f"l{i}" for i in reversed(range(15))])
