@@ -29,6 +29,14 @@ predicts to collide or leave the road (``H`` if none; ``0``: the step that crash
 sees when the crash became unavoidable and whether the policy's plans predicted it.
 A crash the check did not predict in its first step is a mismatch between the world model and the car
 (tracking, perception); one it predicted with a free candidate left is the policy's choice.
+
+``--targets`` asks why the policy kept such a plan. At the earliest of those decisions where its own plan
+was predicted to collide and a lattice goal was free, it compares the policy's own goal with the best free
+one (the highest lattice score) under the model's critic ``Q`` (minimum over critics), its own critic
+target ``y`` and, for IRP / IRP+UP models, the target with the goal held over the whole horizon
+(``replan_period`` = the horizon: RP's target, as ``research/standing.py --replan-periods``). Written per
+crash under ``targets``; printed: the share of those states where each value ranks the crashing goal at
+least as high as the free one.
 """
 
 from __future__ import annotations
@@ -102,12 +110,58 @@ def what_the_check_knew(world: dict, action: np.ndarray, spec, scorer: LatticePo
     return {"check_first_end": int(own.first_end[0]), "escape_feasible": bool(np.any(~grid.collides))}
 
 
+def compare_at_choice(model, out: dict, back: range, seen: list[dict], spec, scorer: LatticePolicy) -> dict | None:
+    """:func:`goal_values` of the own and the best free goal at the earliest decision of ``back`` where the
+    own plan was predicted to collide and a lattice goal was free (``None`` if there is none)."""
+    horizon = spec.prediction_steps
+    for k, s in reversed(list(zip(back, seen, strict=True))):
+        if s["check_first_end"] < horizon and s["escape_feasible"]:
+            world = out["worlds"][-k]
+            grid = scorer.score(world, spec, scorer.candidates(world, spec), margins=False)
+            free = np.flatnonzero(~grid.collides)
+            best = grid.actions[free[np.argmax(grid.returns[free])]]
+            values = goal_values(model, out["observations"][-k], world, np.stack([out["actions"][-k], best]))
+            return {"decisions_before": k, **values}
+    return None
+
+
+def goal_values(model, obs: np.ndarray, world: dict, actions: np.ndarray) -> dict[str, list[float]]:
+    """``Q`` (minimum over critics), the critic target ``y`` and, for a model with IRP's re-planning
+    target, the held-goal target ``y_held`` of ``actions [m, 4]`` at one state."""
+    import torch as th
+
+    from sb3_irp.irp.buffer import WORLD_KEYS
+    from sb3_irp.irp.targets import min_q
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from standing import SWEEPS, target_setting  # the sibling scripts' rows and target settings
+    from target_sweep import per_state, worlds_at
+
+    a = th.as_tensor(np.asarray(actions, dtype=np.float32)[None])
+    w = {k: np.asarray(world[k])[None] for k in WORLD_KEYS}
+    rows = worlds_at(np.asarray(obs, dtype=np.float32)[None], w, a, model.world_spec)
+
+    def target() -> list[float]:
+        with th.no_grad():
+            return per_state(model.critic_targets(rows, model.actor_target, model.critic_target).target, 1)[0].tolist()
+
+    with th.no_grad():
+        out = {"q": per_state(min_q(model.critic, rows.observations, rows.actions), 1)[0].tolist(), "y": target()}
+    if SWEEPS["replan_period"][1](model):
+        spec = model.world_spec
+        held = model.horizon if model.horizon is not None else spec.dt * spec.prediction_steps
+        with target_setting(model, "replan_period", held):
+            out["y_held"] = target()
+    return out
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     add_policy_arguments(parser, "a saved goal-action model (.zip)")
     parser.add_argument("--parked-speed", type=float, default=0.5, help="m/s: a slower partner counts as parked")
     parser.add_argument("--lateral-speed", type=float, default=0.3, help="m/s: the ego changes lanes above this |d_dot|")
     parser.add_argument("--look-back", type=int, default=5, help="decisions before each crash to check")
+    parser.add_argument("--targets", action="store_true", help="compare the crashing goal with a free one")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.look_back < 1:
@@ -128,6 +182,8 @@ def main(argv: list[str] | None = None) -> dict:
             back = range(1, min(args.look_back, out["length"]) + 1)
             seen = [what_the_check_knew(out["worlds"][-k], out["actions"][-k], spec, scorer) for k in back]
             knew = {key: [s[key] for s in seen] for key in ("check_first_end", "escape_feasible")}
+            if args.targets:
+                knew["targets"] = compare_at_choice(model, out, back, seen, spec, scorer)
             for row in rows:
                 crashes.append({"seed": seed, "step": out["length"], **row, **knew})
         print(
@@ -135,6 +191,12 @@ def main(argv: list[str] | None = None) -> dict:
         )
     print(file=sys.stderr)
     horizon = spec.prediction_steps
+    compared = [c["targets"] for c in crashes if c.get("targets")]
+    prefers_crash = {
+        key: float(np.mean([v[key][0] >= v[key][1] for v in compared if key in v]))
+        for key in ("q", "y", "y_held")
+        if any(key in v for v in compared)
+    }
     unforeseen = sum(c["check_first_end"][0] > 0 for c in crashes)
     trapped = sum(not c["escape_feasible"][0] for c in crashes)
     # the earliest decision looked at: did the policy's plan then predict a crash within the horizon?
@@ -151,6 +213,8 @@ def main(argv: list[str] | None = None) -> dict:
         "no_free_candidate": trapped,
         "look_back": args.look_back,
         "plan_free_at_earliest": early_free,
+        "targets_compared": len(compared),
+        "share_ranking_the_crashing_goal_first": prefers_crash,
         "crashes": crashes,
     }
     print(f"{env_id}: {summary['episodes_with_collision']} of {episodes} episodes end in a collision")
@@ -159,6 +223,9 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"  the check did not predict the crashing step in {unforeseen} of {len(crashes)} crashes; "
           f"no lattice goal was free there in {trapped}; {args.look_back} decisions earlier the policy's plan "
           f"was predicted free over the horizon in {early_free}")  # fmt: skip
+    if compared:
+        ranks = ", ".join(f"{key} {share:.0%}" for key, share in prefers_crash.items())
+        print(f"  at {len(compared)} decisions with a free goal, the crashing goal ranked first by: {ranks}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(summary, indent=1))

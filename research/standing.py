@@ -41,6 +41,7 @@ inputs at predicted steps (``IRP.input_inflation``): written under ``inflation_s
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -146,26 +147,35 @@ SWEEPS = {
 }
 
 
-def setting_sweep(model, obs: np.ndarray, world: dict, grid: int, name: str, values: list, margin: float) -> dict:
-    """``{str(value): summary of y}``: the target's plane at the same states with the model's target setting
-    ``name`` (a key of :data:`SWEEPS`: ``IRP.replan_period`` or ``IRP.input_inflation``) set to each value;
-    the critics and actors stay the model's, and its own setting is restored afterwards."""
+@contextlib.contextmanager
+def target_setting(model, name: str, value):
+    """Within the block the model's critic target is built with its setting ``name`` (a key of
+    :data:`SWEEPS`: ``IRP.replan_period`` or ``IRP.input_inflation``) set to ``value``; the critics and
+    actors stay the model's, and its own setting is restored afterwards."""
     what, applies, default = SWEEPS[name]
     if not applies(model):
         raise ValueError(f"a sweep of {name} needs {what}")
 
-    def set_value(value) -> None:
-        setattr(model, name, value)
+    def set_value(v) -> None:
+        setattr(model, name, v)
         model.replan_steps = model._replan_steps(model.world_spec)
         model._build_targets()
 
-    own, out = getattr(model, name, default), {}
+    own = getattr(model, name, default)
     try:
-        for value in values:
-            set_value(value)
-            out[str(value)] = summarize(goal_plane(model, obs, world, grid), margin)["y"]
+        set_value(value)
+        yield model
     finally:
         set_value(own)
+
+
+def setting_sweep(model, obs: np.ndarray, world: dict, grid: int, name: str, values: list, margin: float) -> dict:
+    """``{str(value): summary of y}``: the target's plane at the same states with the model's target setting
+    ``name`` set to each value (:func:`target_setting`)."""
+    out = {}
+    for value in values:
+        with target_setting(model, name, value):
+            out[str(value)] = summarize(goal_plane(model, obs, world, grid), margin)["y"]
     return out
 
 

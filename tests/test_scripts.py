@@ -397,6 +397,30 @@ def test_collisions_check_knew_a_box_on_the_ego_and_a_free_road():
     assert blocked == {"check_first_end": 0, "escape_feasible": False}
 
 
+def test_collisions_goal_values_hold_the_goal_like_rp():
+    """research/collisions.py ``goal_values``: ``q`` and ``y`` are the model's critic and target at the given
+    goals; an IRP model's ``y_held`` is the target of an RP model with the same networks (the goal held over
+    the horizon), and the IRP model's re-planning period is restored; an RP model has no ``y_held``."""
+    from sb3_irp.irp.targets import min_q
+
+    module = load_script("collisions.py")
+    kwargs = dict(horizon=0.6, learning_starts=10, buffer_size=100, compile_targets=False, seed=0)
+    irp = IRP("MlpPolicy", exact_env(), prediction="irp", replan_period=0.2, **kwargs)
+    rp = IRP("MlpPolicy", exact_env(), prediction="rp", **kwargs)
+    rp.policy.load_state_dict(irp.policy.state_dict())
+    obs, world = load_script("action_gap.py").visited_worlds(irp, "irp-obstacles-v0", EXACT, 2, 0.3, 0)
+    actions = np.array([[0.0, 0.0, 0.0, 0.0], [0.5, -0.8, 0.2, 0.9]], dtype=np.float32)
+    state = {k: v[0] for k, v in world.items()}
+    out = module.goal_values(irp, obs[0], state, actions)
+    held = module.goal_values(rp, obs[0], state, actions)
+    assert "y_held" not in held and out["y_held"] == pytest.approx(held["y"], abs=1e-5)
+    assert out["y"] != pytest.approx(out["y_held"], abs=1e-5)
+    assert irp.replan_period == 0.2 and irp.replan_steps == 2
+    assert module.goal_values(irp, obs[0], state, actions)["y"] == pytest.approx(out["y"])
+    q = min_q(irp.critic, th.as_tensor(np.repeat(obs[:1], 2, axis=0)), th.as_tensor(actions))
+    assert out["q"] == pytest.approx(q.squeeze(-1).tolist(), abs=1e-5)
+
+
 def test_pass_value_steady_rewards_and_break_even():
     """research/pass_value.py: the steady-state reward is ``no_collision exp(P / no_collision)`` with
     ``P = w_d |d| + w_v |v - v_des|`` (no acceleration), and a pass that stays one lane over for the
