@@ -56,11 +56,15 @@ from sb3_irp.policies.lattice import LatticePolicy
 from sb3_irp.world.collision import boxes_overlap, ego_box, other_boxes
 from sb3_irp.world.layout import EGO_D, EGO_D_DOT, EGO_S, EGO_S_DOT, OTH_D, OTH_S, OTH_V_S
 
+sys.path.insert(0, str(Path(__file__).parent))
+from calibrate_uncertainty import true_others  # noqa: E402  (the sibling scripts' true states, rows and settings)
+from standing import SWEEPS, target_setting  # noqa: E402
+from target_sweep import per_state, worlds_at  # noqa: E402
+
 
 def true_state(env) -> tuple[np.ndarray, np.ndarray]:
     """``(ego [9], others [N, 7])``: the true Frenet states of the env's current world."""
-    base = env.unwrapped
-    return np.array(base._true_ego, dtype=np.float64), np.array(base._true_others(), dtype=np.float64)
+    return np.array(env.unwrapped._true_ego, dtype=np.float64), true_others(env)
 
 
 def classify(
@@ -133,10 +137,6 @@ def goal_values(model, obs: np.ndarray, world: dict, actions: np.ndarray) -> dic
     from sb3_irp.irp.buffer import WORLD_KEYS
     from sb3_irp.irp.targets import min_q
 
-    sys.path.insert(0, str(Path(__file__).parent))
-    from standing import SWEEPS, target_setting  # the sibling scripts' rows and target settings
-    from target_sweep import per_state, worlds_at
-
     a = th.as_tensor(np.asarray(actions, dtype=np.float32)[None])
     w = {k: np.asarray(world[k])[None] for k in WORLD_KEYS}
     rows = worlds_at(np.asarray(obs, dtype=np.float32)[None], w, a, model.world_spec)
@@ -148,9 +148,7 @@ def goal_values(model, obs: np.ndarray, world: dict, actions: np.ndarray) -> dic
     with th.no_grad():
         out = {"q": per_state(min_q(model.critic, rows.observations, rows.actions), 1)[0].tolist(), "y": target()}
     if SWEEPS["replan_period"][1](model):
-        spec = model.world_spec
-        held = model.horizon if model.horizon is not None else spec.dt * spec.prediction_steps
-        with target_setting(model, "replan_period", held):
+        with target_setting(model, "replan_period", model.horizon):
             out["y_held"] = target()
     return out
 
@@ -169,11 +167,9 @@ def main(argv: list[str] | None = None) -> dict:
     model, env, env_id, _ = policy_and_env(args.model, args.untrained, args.env, args.config, args.seed)
     spec, scorer = env.unwrapped.world_spec, LatticePolicy()
     crashes: list[dict] = []
-    episodes = 0
     for i in range(args.episodes):
         seed = args.seed + i
         out = run_episode(model, env, seed, probe=true_state, trace=True)
-        episodes += 1
         if out["is_collision"]:
             probes = out["probes"]
             rows = classify(probes[-2], probes[-1], args.parked_speed, args.lateral_speed)
@@ -205,7 +201,7 @@ def main(argv: list[str] | None = None) -> dict:
     summary = {
         "model": args.model,
         "env": env_id,
-        "episodes": episodes,
+        "episodes": args.episodes,
         "first_seed": args.seed,
         "episodes_with_collision": len({c["seed"] for c in crashes}),
         "counts": dict(counts.most_common()),
@@ -217,7 +213,7 @@ def main(argv: list[str] | None = None) -> dict:
         "share_ranking_the_crashing_goal_first": prefers_crash,
         "crashes": crashes,
     }
-    print(f"{env_id}: {summary['episodes_with_collision']} of {episodes} episodes end in a collision")
+    print(f"{env_id}: {summary['episodes_with_collision']} of {args.episodes} episodes end in a collision")
     for key, n in counts.most_common():
         print(f"  {n:3d}  {key}")
     print(f"  the check did not predict the crashing step in {unforeseen} of {len(crashes)} crashes; "
