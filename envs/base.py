@@ -69,6 +69,7 @@ from highway_env.envs.common.abstract import AbstractEnv
 from envs import perception, predictors, spawning
 from envs.config import _err, irp_default_config, validate_config
 from envs.rendering import IRPViewer
+from envs.safety import SafetyFilter
 from envs.vehicles import LANE_WIDTH, EgoVehicle, RandomLaneChangeVehicle, StraightRoad
 from sb3_irp.outcomes import episode_outcome
 from sb3_irp.world import (
@@ -288,6 +289,9 @@ class IRPEnv(AbstractEnv):
         self._plan_next = None  # [8] evaluation of the current plan at dt: derivatives for the next start
         self._episode_return = 0.0
         self._episode_steps = 0
+        self._filtered_steps = 0
+        wants_filter = c["safety_filter"] and c["action"] == "goal"
+        self._safety = (getattr(self, "_safety", None) or SafetyFilter()) if wants_filter else None
         self._last_reward, self._last_outcome = float("nan"), None  # the frame's status line
         self._true_ego = ego.frenet(self._y_ref, np.empty(EGO_DIM))
         self._perceive()
@@ -295,6 +299,12 @@ class IRPEnv(AbstractEnv):
     # ------------------------------------------------------------------ step
     def step(self, action):
         a = self._check_action(action)
+        filtered = False
+        if self._safety is not None:  # before driving: the world is the one the observation was built from
+            executed, filtered = self._safety(self._world, self.world_spec, a)
+            if filtered:
+                a = executed.astype(np.float64)
+            self._filtered_steps += int(filtered)
         prev_true = self._true_ego
         if self.config["action"] == "control":
             self._true_ego = self._drive_controls(a)
@@ -314,6 +324,10 @@ class IRPEnv(AbstractEnv):
         r, collided, offroad = float(r), bool(collided), bool(offroad)
         self._perceive(true_others)
         terminated, truncated, info = self._episode_end(r, collided, offroad)
+        if self._safety is not None:
+            info.update(executed_action=a.astype(np.float32), filtered=filtered)
+            if terminated or truncated:
+                info["filter_rate"] = self._filtered_steps / self._episode_steps
         self._last_reward, self._last_outcome = r, info.get("outcome")  # the frame's status line only
         if self.render_mode == "human":
             self.render()

@@ -326,6 +326,12 @@ KEYS: tuple[Key, ...] = (
         "tracked mode: plans start at the perceived s, d (and s_dot, d_dot with 'perceived'); the rest from the previous plan",
     ),
     _num("replan_velocity_tolerance", 1.0, "a plan velocity further than this from perception is replaced by it", "m/s"),
+    _flag(
+        "safety_filter",
+        False,
+        "goal actions whose plan the world model predicts to collide or leave the road are replaced by the "
+        "lattice planner's decision (envs/safety.py; not in the paper)",
+    ),
     # --- uncertainty
     _flag("uncertainty", False, "observations carry Minkowski-inflated sizes (IRP+UP)"),
     _num("k_sigma", 2.0, "inflation in standard deviations"),

@@ -264,6 +264,8 @@ def run_episode(
         "outcome": outcome,
         "avg_reward_per_step": values["avg_reward_per_step"],
     }
+    if "filter_rate" in info:  # the env's safety filter: share of the episode's actions it replaced
+        out["filter_rate"] = float(info["filter_rate"])
     if trace:
         out.update(
             worlds=worlds,
@@ -296,6 +298,8 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, Any]:
     }
     keys = {"success_rate": "is_success", "collision_rate": "is_collision", "offroad_rate": "is_offroad"}
     keys.update(timeout_rate="is_timeout", off_lane_at_goal_rate="off_lane_at_goal")
+    if episodes and all("filter_rate" in e for e in episodes):
+        out["filter_rate"] = mean("filter_rate")
     for rate in RATES:
         out[rate.replace("_rate", "_ci")] = list(wilson(sum(bool(e[keys[rate]]) for e in episodes), len(episodes)))
     return out
@@ -418,6 +422,7 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
         f"off-road {100 * summary['offroad_rate']:.1f}%, timeout {100 * summary['timeout_rate']:.1f}%, "
         f"goal off the lane {100 * summary['off_lane_at_goal_rate']:.1f}%, "
         f"reward/step {summary['avg_reward_per_step']:.4f}"
+        + (f", safety filter {100 * summary['filter_rate']:.1f}% of actions" if "filter_rate" in summary else "")
     )
     print(f"results: {output}")
     if args.gif and frames:

@@ -23,6 +23,7 @@ from stable_baselines3.td3.policies import TD3Policy
 from torch.nn import functional as F
 
 from sb3_irp.common import saving
+from sb3_irp.common.actions import executed_actions
 from sb3_irp.common.errors import InputError
 from sb3_irp.common.validation import (
     check_batch_fits,
@@ -560,6 +561,8 @@ class IRP(DDPG):
         assert self._last_world is not None, "IRP._last_world is not set (call learn())"
         assert self.env is not None
         replay_buffer.pending_world = self._last_world  # type: ignore[attr-defined]
+        # the executed action: the env's safety filter may have replaced the policy's (sb3_irp.common.actions)
+        buffer_action = executed_actions(buffer_action, infos)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
         # world of the new _last_obs: s_{t+1}, or the first state of the next episode after an auto-reset
         reset_infos = self._reset_infos()

@@ -24,6 +24,7 @@ import numpy as np
 from stable_baselines3 import DDPG
 
 from sb3_irp.common import saving
+from sb3_irp.common.actions import executed_actions
 from sb3_irp.common.errors import PolicyDivergedError, policy_nan_message
 from sb3_irp.common.validation import check_batch_fits, check_off_policy_args
 from sb3_irp.zoo import SCENARIOS, ZooError
@@ -120,6 +121,11 @@ class ZooAlgorithm:
         if not np.all(np.isfinite(buffer_action)):
             raise PolicyDivergedError(policy_nan_message(getattr(self, "learning_rate", None)))
         return action, buffer_action
+
+    def _store_transition(self, replay_buffer: Any, buffer_action: np.ndarray, *args: Any, **kwargs: Any) -> None:
+        # the executed action (the env's safety filter may have replaced the policy's; sb3_irp.common.actions)
+        infos = args[3] if len(args) > 3 else kwargs["infos"]
+        super()._store_transition(replay_buffer, executed_actions(buffer_action, infos), *args, **kwargs)  # type: ignore[misc]
 
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """SB3's ``save`` into a temporary file, renamed onto ``<path>.zip`` when complete."""
