@@ -31,6 +31,7 @@ RESEARCH = (
     "pass_feasible.py",
     "pass_value.py",
     "collisions.py",
+    "timeouts.py",
 )
 
 
@@ -600,3 +601,30 @@ def test_benchmark_table_collects_the_cells(tmp_path):
     with pytest.raises(SystemExit, match="random_irp-traffic-v0.json is not valid JSON"):
         module.main([str(tmp_path)])
     assert module.main([str(tmp_path / "nothing")]) == 2
+
+
+def test_timeouts_names_a_slow_leader_the_target_lane_and_the_lattices_pass():
+    """research/timeouts.py on hand-built worlds (lanes at -4, 0 (target), 4 m; desired speed 13.89 m/s): a car
+    at 4 m/s 15 m ahead in the ego's lane is a slow leader that the lattice passes in the free lane beside it;
+    the same car at the desired speed is not slow and the lattice keeps the lane; a car beside the ego or
+    beyond the gap is no leader; an ego in the neighbour lane is off the target lane."""
+    from test_policies import ROAD3, SPEC, ego_state, make_world
+
+    from sb3_irp.policies.lattice import LatticePolicy
+
+    module = load_script("timeouts.py")
+    lattice = LatticePolicy()
+    slow = make_world(ego_state(0.0, 0.0, 8.0), [(15.0, 0.0, 4.0)], ROAD3)
+    assert module.decision_facts(slow, 30.0, 0.8) == {"behind_slow_leader": True, "in_target_lane": True}
+    assert module.lattice_changes_lane(slow, SPEC, lattice)
+    steady = make_world(ego_state(0.0, 0.0, 13.89), [(25.0, 0.0, 13.89)], ROAD3)
+    assert module.decision_facts(steady, 30.0, 0.8) == {"behind_slow_leader": False, "in_target_lane": True}
+    assert not module.lattice_changes_lane(steady, SPEC, lattice)
+    for cars in ([(15.0, 4.0, 4.0)], [(45.0, 0.0, 4.0)], [(-10.0, 0.0, 4.0)]):
+        assert module.leader(make_world(ego_state(), cars, ROAD3), 30.0) is None
+    beside = make_world(ego_state(0.0, 4.0), [], ROAD3)
+    assert module.decision_facts(beside, 30.0, 0.8) == {"behind_slow_leader": False, "in_target_lane": False}
+    facts = [{"behind_slow_leader": b, "in_target_lane": t} for b, t in ((True, True), (True, False), (False, False))]
+    assert module.classify(facts) == "slow leader"
+    assert module.classify(facts[1:] + facts[2:]) == "off the target lane"
+    assert module.classify([{"behind_slow_leader": False, "in_target_lane": True}] * 2 + facts[1:2]) == "slow on a free lane"
