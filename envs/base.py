@@ -290,8 +290,7 @@ class IRPEnv(AbstractEnv):
         self._episode_return = 0.0
         self._episode_steps = 0
         self._filtered_steps = 0
-        wants_filter = c["safety_filter"] and c["action"] == "goal"
-        self._safety = (getattr(self, "_safety", None) or SafetyFilter()) if wants_filter else None
+        self._safety = (getattr(self, "_safety", None) or SafetyFilter()) if c["safety_filter"] else None
         self._last_reward, self._last_outcome = float("nan"), None  # the frame's status line
         self._true_ego = ego.frenet(self._y_ref, np.empty(EGO_DIM))
         self._perceive()

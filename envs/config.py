@@ -415,6 +415,8 @@ def _check_relations(c: dict[str, Any]) -> None:
     for name in ("traffic_s_range", "target_lane_s_range"):
         if s0 + c[name][0] < 0.0:
             raise _err(name, c[name], f"traffic would spawn before the road starts (ego_start_s {s0:g})")
+    if c["safety_filter"] and c["action"] != "goal":
+        raise _err("safety_filter", True, "filters trajectory goals: needs action='goal'")
     r = c["action_ranges"]
     if r["t_max"] < r["t_min"]:
         raise _err("action_ranges.t_max", r["t_max"], f"expected a value >= t_min ({r['t_min']:g})")

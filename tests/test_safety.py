@@ -68,6 +68,11 @@ def test_the_filter_stops_the_constant_goal_crashing(env_id):
     assert "is_collision" not in outcomes[True]
 
 
+def test_the_filter_needs_goal_actions():
+    with pytest.raises(ValueError, match="safety_filter.*action='goal'"):
+        gym.make("irp-obstacles-v0", config={"safety_filter": True, "action": "control"})
+
+
 def test_executed_actions_replaces_only_reporting_rows():
     policy = np.array([[0.1, 0.2, 0.3, 0.4], [0.5, 0.6, 0.7, 0.8]], dtype=np.float32)
     out = executed_actions(policy, [{"executed_action": np.array([1, -1, 0, 0.5])}, {}])
