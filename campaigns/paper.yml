@@ -21,14 +21,18 @@ methods:
   # The paper's IRP and IRP+UP: the YAML already re-plans at every predicted step (replan_period unset, the
   # paper's form) but clips the bootstrap value (clip_bootstrap: true, not in the paper) and guides the actor by a
   # search (guide_candidates: 4, not in the paper) and floors the bootstrap value (bootstrap_floor: follow, not in the
-  # paper); these rows drop all three, and IRP+UP's row inflates by the env's
+  # paper) and filters the goal at action time (safety_filter: true, not in the paper); these rows drop all four,
+  # and IRP+UP's row inflates by the env's
   # 2 sigma with one model for all participants (the YAML: 0.5 sigma, parked cars without process noise). (The
   # two critics of policy_kwargs are shared by every row, baselines included.)
-  irp_paper: {algo: irp, params: {clip_bootstrap: false, guide_candidates: 0, bootstrap_floor: none}}
+  irp_paper:
+    algo: irp
+    params: {clip_bootstrap: false, guide_candidates: 0, bootstrap_floor: none}
+    env_kwargs: {config: {safety_filter: false}}
   irp_up_paper:
     algo: irp_up
     params: {clip_bootstrap: false, guide_candidates: 0, bootstrap_floor: none}
-    env_kwargs: {config: {k_sigma: 2.0, static_speed: 0.0}}
+    env_kwargs: {config: {k_sigma: 2.0, static_speed: 0.0, safety_filter: false}}
   # SB3's n-step DDPG on goals (the paper's "N-step SARSA" prior art of RP): n = the 3-s horizon in 0.2-s steps.
   # SB3 2.9.2's DDPG takes n_steps and then builds its NStepReplayBuffer (no replay_buffer_class is set)
   ddpg_nstep: {algo: ddpg, params: {n_steps: 15}}

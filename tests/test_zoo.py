@@ -87,6 +87,8 @@ def test_zoo_configs_fair_and_complete():
                 "uncertainty": algo == "irp_up",
                 # IRP+UP's inflation (validation, fourth slice): UP-only keys, the others keep the env's
                 **({"k_sigma": 0.5, "static_speed": 0.5} if algo == "irp_up" else {}),
+                # the action-time safety filter of every goal-action method (eleventh slice); goals only
+                **({} if algo == "ddpg_control" else {"safety_filter": True}),
             }, (algo, env)
 
 

@@ -104,6 +104,16 @@ irp-obstacles-v0: &defaults
       action: goal
       # no uncertainty propagation: plain l, w (the env's noise is on for every method)
       uncertainty: false
+      # the action-time safety filter (not in the paper; envs/safety.py, docs/algorithm.md, "The safety filter"):
+      # a goal whose plan the world model's check (the env's predictions, IRP+UP's inflation where it is on)
+      # predicts to collide, leave the road or miss the goal lane is replaced by the lattice's decision; the
+      # learners store the executed goal. The same for every goal-action method (the fairness rule). Validation,
+      # 3e4 steps, seeds 100-102, scenarios 1-4, trained and evaluated with it against the defaults without it:
+      # IRP+UP 94.4 / 85.6 / 77.8 / 86.7 % against 78.9 / 24.4 / 33.3 / 56.7, collisions 0 / 1.1 / 0 / 0 against
+      # 12.2 / 5.6 / 11.1 / 24.4 (results/validation/period/README.md, eleventh slice). A policy trained with it
+      # relies on it: IRP+UP's alone crashes in 35-100 % of the episodes. --env-kwargs
+      # "config:dict(safety_filter=False)" gives the paper's stack
+      safety_filter: true
   # the paper's curves: rolling means over the last 100 training episodes of reward per time step,
   # collision rate and success rate (rollout/*); --eval-freq adds the same from deterministic episodes
   callback:
