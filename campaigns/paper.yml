@@ -33,6 +33,10 @@ methods:
     algo: irp_up
     params: {clip_bootstrap: false, guide_candidates: 0, bootstrap_floor: none}
     env_kwargs: {config: {k_sigma: 2.0, static_speed: 0.0, safety_filter: false}}
+  # Baseline 2 in the paper's stack: the goal DDPG without the action-time safety filter (the zoo files filter every
+  # goal-action method's goals; with the filter Baseline 2 rises from 5 to about 80 % validation success,
+  # results/validation/period/README.md, eleventh slice, so both stacks are rows)
+  ddpg_paper: {algo: ddpg, env_kwargs: {config: {safety_filter: false}}}
   # SB3's n-step DDPG on goals (the paper's "N-step SARSA" prior art of RP): n = the 3-s horizon in 0.2-s steps.
   # SB3 2.9.2's DDPG takes n_steps and then builds its NStepReplayBuffer (no replay_buffer_class is set)
   ddpg_nstep: {algo: ddpg, params: {n_steps: 15}}
