@@ -38,7 +38,8 @@ import envs  # noqa: F401  (registers the gymnasium ids)
 from envs.vehicles import LANE_WIDTH
 from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
 from sb3_irp.policies import LatticePolicy, goal_of, lane_centres
-from sb3_irp.world.layout import EGO_D, EGO_S, EGO_S_DOT, OTH_D, OTH_S, OTH_V_S, ROAD_V_DES
+from sb3_irp.world.layout import EGO_D, EGO_S, EGO_S_DOT, ROAD_V_DES
+from sb3_irp.world.reward import lane_leader
 
 
 def lane_of(d: float, centres: np.ndarray) -> float:
@@ -46,25 +47,23 @@ def lane_of(d: float, centres: np.ndarray) -> float:
     return float(centres[np.argmin(np.abs(centres - d))])
 
 
-def leader(world: dict, gap: float) -> np.ndarray | None:
-    """The state ``[7]`` (step 0) of the ego's leader: the nearest participant ahead within ``gap`` m whose
-    centre is less than half a lane from the centre of the ego's lane; ``None`` if there is none."""
-    ego, others = world["ego"], world["others"][:, 0]
-    lane = lane_of(float(ego[EGO_D]), lane_centres(world["road"]))
-    ds = others[:, OTH_S] - float(ego[EGO_S])
-    same = (world["mask"] > 0) & (np.abs(others[:, OTH_D] - lane) < 0.5 * LANE_WIDTH) & (ds > 0) & (ds <= gap)
-    if not same.any():
-        return None
-    return others[np.flatnonzero(same)[np.argmin(ds[same])]]
+def leader(world: dict, gap: float) -> float | None:
+    """The longitudinal speed (m/s, step 0) of the ego's leader: the nearest participant ahead within ``gap`` m
+    whose centre is less than half a lane from the centre of the ego's lane (the world model's
+    :func:`~sb3_irp.world.reward.lane_leader` at that centre); ``None`` if there is none."""
+    ego = world["ego"]
+    lane = np.float32(lane_of(float(ego[EGO_D]), lane_centres(world["road"])))
+    ahead, speed, _ = lane_leader(ego, lane, world["others"][:, 0], world["mask"], world["road"])
+    return float(speed) if float(ahead) <= gap else None
 
 
 def decision_facts(world: dict, gap: float, slow: float) -> dict[str, bool]:
     """At one decision: is the ego behind a leader slower than ``slow`` times the desired speed, and in the
     target lane (``|d| < LANE_WIDTH / 2``)."""
-    lead = leader(world, gap)
+    speed = leader(world, gap)
     v_des = float(world["road"][ROAD_V_DES])
     return {
-        "behind_slow_leader": bool(lead is not None and abs(float(lead[OTH_V_S])) < slow * v_des),
+        "behind_slow_leader": bool(speed is not None and abs(speed) < slow * v_des),
         "in_target_lane": bool(abs(float(world["ego"][EGO_D])) < 0.5 * LANE_WIDTH),
     }
 
