@@ -122,11 +122,6 @@ class ZooAlgorithm:
             raise PolicyDivergedError(policy_nan_message(getattr(self, "learning_rate", None)))
         return action, buffer_action
 
-    def _store_transition(self, replay_buffer: Any, buffer_action: np.ndarray, *args: Any, **kwargs: Any) -> None:
-        # the executed action (the env's safety filter may have replaced the policy's; sb3_irp.common.actions)
-        infos = args[3] if len(args) > 3 else kwargs["infos"]
-        super()._store_transition(replay_buffer, executed_actions(buffer_action, infos), *args, **kwargs)  # type: ignore[misc]
-
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
         """SB3's ``save`` into a temporary file, renamed onto ``<path>.zip`` when complete."""
         saving.save_model(super().save, path, exclude=exclude, include=include)  # type: ignore[misc]
@@ -163,6 +158,20 @@ class DDPGGoal(ZooAlgorithm, DDPG):
 
     zoo_name = "ddpg"
     env_config = {"action": "goal", "uncertainty": False}
+
+    def _store_transition(
+        self,
+        replay_buffer: Any,
+        buffer_action: np.ndarray,
+        new_obs: Any,
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # the executed goal: the env's safety filter may have replaced the policy's (sb3_irp.common.actions;
+        # IRP does the same in its own _store_transition, Baseline 1's control commands are never filtered)
+        buffer_action = executed_actions(buffer_action, infos)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
 
 def _irp_classes() -> dict[str, type]:
