@@ -107,3 +107,52 @@ def test_learners_store_the_executed_action(algo):
     np.testing.assert_allclose(stored, np.stack(seen), atol=1e-6)
     # the filter did replace some of the policy's actions, so storing the policy's would differ
     assert any(not np.allclose(a, b) for a, b in zip(seen, given))
+
+
+def test_rp_keeps_the_goals_the_filter_rejected_and_fits_its_critic_at_them():
+    """``rejected_goals=K``: every goal the filter replaced goes to the side buffer with its ``s_t`` (the main
+    buffer still stores the executed goal there); its sampled rows carry the world model's first step at the
+    rejected goal; every critic update sees ``K`` more rows; most rejected goals are predicted to end the rollout
+    in a collision or off the road, where the executed goals at the same states are not."""
+    import torch as th
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_irp.irp.counterfactual import predicted_first_step
+    from sb3_irp.zoo.algos import register_algorithms
+
+    steps: list[tuple[bool, np.ndarray]] = []
+
+    class Record(BaseCallback):
+        def _on_step(self) -> bool:
+            info = self.locals["infos"][0]
+            steps.append((bool(info["filtered"]), np.asarray(self.locals["buffer_actions"][0], dtype=np.float32)))
+            return True
+
+    env = gym.make("irp-obstacles-v0", config={**FAST, "safety_filter": True, "action": "goal"})
+    model = register_algorithms()["rp"](
+        "MlpPolicy", env, learning_starts=10_000, buffer_size=400, batch_size=16, seed=3, horizon=3.0, rejected_goals=8
+    )
+    model.learn(150, callback=Record())
+    filtered = [i for i, (f, _) in enumerate(steps) if f]
+    rejected = model._rejected
+    assert rejected is not None and rejected.size() == len(filtered) > 0
+    side = rejected.buffer
+    np.testing.assert_allclose(side.actions[: len(filtered), 0], np.stack([steps[i][1] for i in filtered]), atol=1e-6)
+    main = model.replay_buffer
+    np.testing.assert_array_equal(side.observations[: len(filtered), 0], main.observations[filtered, 0])
+    np.testing.assert_array_equal(side.world_ego[: len(filtered), 0], main.world_ego[filtered, 0])
+    assert not np.allclose(side.actions[: len(filtered), 0], main.actions[filtered, 0])
+
+    rows = rejected.sample(32, model._first_step)
+    r0, done = predicted_first_step(rows.ego, rows.others, rows.mask, rows.road, rows.actions, model.world_spec)
+    np.testing.assert_allclose(rows.rewards[:, 0].numpy(), r0.numpy(), atol=1e-6)
+    np.testing.assert_array_equal(rows.dones[:, 0].numpy() > 0.5, done.numpy())
+    ended = lambda out: (out.ended_collision | out.ended_offroad).float().mean().item()  # noqa: E731
+    executed = main._get_samples_at(np.array(filtered), np.zeros(len(filtered), dtype=int))
+    assert ended(model.critic_targets(rows)) >= 0.5 > ended(model.critic_targets(executed)) + 0.25
+
+    seen: list[int] = []
+    forward = model.critic.forward
+    model.critic.forward = lambda obs, act: (seen.append(obs.shape[0]), forward(obs, act))[1]
+    model.train(gradient_steps=2, batch_size=16)
+    assert seen[:1] == [16 + 8] and th.isfinite(th.as_tensor(model.logger.name_to_value["train/critic_loss"]))

@@ -92,5 +92,13 @@ def with_counterfactual_actions(samples: WorldReplayBufferSamples, m: int, first
     ``(1 + m) B`` rows, the stored ones first (unchanged)."""
     if m < 1:
         return samples
-    extra = rows_at_actions(samples, uniform_actions(m * samples.actions.shape[0], samples.actions), first_step)
+    drawn = uniform_actions(m * samples.actions.shape[0], samples.actions)
+    return with_rows(samples, rows_at_actions(samples, drawn, first_step))
+
+
+def with_rows(samples: WorldReplayBufferSamples, extra: WorldReplayBufferSamples | None) -> WorldReplayBufferSamples:
+    """``samples`` followed by ``extra`` row-wise (``samples`` itself when ``extra`` is ``None``); a field absent
+    (``None``) in ``samples`` stays absent."""
+    if extra is None:
+        return samples
     return WorldReplayBufferSamples(*(None if a is None else th.cat([a, x], dim=0) for a, x in zip(samples, extra)))

@@ -34,8 +34,16 @@ from sb3_irp.common.validation import (
     check_seconds,
 )
 from sb3_irp.irp.buffer import WORLD_KEYS, WorldReplayBuffer, WorldReplayBufferSamples
-from sb3_irp.irp.counterfactual import FirstStep, first_step_of, rows_at_actions, uniform_actions, with_counterfactual_actions
+from sb3_irp.irp.counterfactual import (
+    FirstStep,
+    first_step_of,
+    rows_at_actions,
+    uniform_actions,
+    with_counterfactual_actions,
+    with_rows,
+)
 from sb3_irp.irp.guidance import GUIDE_SAMPLERS, GUIDE_TARGETS, best_candidates, guidance_loss, lane_actions
+from sb3_irp.irp.rejected import RejectedGoals
 from sb3_irp.irp.targets import (
     BOOTSTRAP_FLOORS,
     INPUT_INFLATIONS,
@@ -127,6 +135,11 @@ class IRP(DDPG):
         transition drawn uniformly in ``[-1, 1]^4``, with targets from the same world model (the first
         reward predicted instead of received; :mod:`sb3_irp.irp.counterfactual`). ``0`` (default) is the
         paper's update, at the stored actions only. Not in the paper.
+    :param rejected_goals: ``K``: with the env's safety filter on (config ``safety_filter``), every goal the filter
+        replaced is kept with the world of its ``s_t`` in a side buffer, and every critic update also fits ``Q`` at
+        ``K`` of them drawn uniformly, with world-model targets (the first reward predicted;
+        :mod:`sb3_irp.irp.rejected`): the critic learns what the goals the actor proposes do where the filter
+        would not let them run. ``0`` (default) fits ``Q`` at the executed goals only. Not in the paper.
     :param bootstrap_candidates: ``M``: the bootstrap value at the horizon's end is the best of
         ``Q'(o_H', pi'(o_H'))`` and ``Q'`` at ``M`` uniform actions (a greedy bootstrap, as in Q-learning over
         sampled actions); ``0`` (default) is the paper's ``pi'`` alone (:class:`~sb3_irp.irp.targets.TargetBuilder`).
@@ -194,6 +207,7 @@ class IRP(DDPG):
         replan_period: float | None = None,
         clip_bootstrap: bool = True,
         counterfactual_actions: int = 0,
+        rejected_goals: int = 0,
         bootstrap_candidates: int = 0,
         bootstrap_floor: str = "none",
         guide_candidates: int = 0,
@@ -220,6 +234,7 @@ class IRP(DDPG):
         )
         check_seconds("horizon", horizon)
         check_count("counterfactual_actions", counterfactual_actions)
+        check_count("rejected_goals", rejected_goals)
         check_count("bootstrap_candidates", bootstrap_candidates)
         check_count("guide_candidates", guide_candidates)
         check_positive("guide_weight", guide_weight)
@@ -259,6 +274,7 @@ class IRP(DDPG):
         self.replan_period = replan_period
         self.clip_bootstrap = clip_bootstrap
         self.counterfactual_actions = int(counterfactual_actions)
+        self.rejected_goals = int(rejected_goals)
         self.bootstrap_candidates = int(bootstrap_candidates)
         self.bootstrap_floor = bootstrap_floor
         self.guide_candidates = int(guide_candidates)
@@ -279,6 +295,8 @@ class IRP(DDPG):
         self._guide_builder: TargetBuilder | None = None
         #: the predicted first reward of counterfactual and guide rows (compiled with ``compile_targets``)
         self._first_step: FirstStep | None = None
+        #: the goals the env's safety filter rejected (``rejected_goals > 0``; built in ``_setup_model``)
+        self._rejected: RejectedGoals | None = None
         #: world of ``_last_obs`` per env (dict of ``[n_envs, ...]`` arrays)
         self._last_world: dict[str, np.ndarray] | None = None
         if _init_setup_model:
@@ -376,6 +394,15 @@ class IRP(DDPG):
         self.replay_buffer_kwargs.pop("max_others", None)  # the former name of world_slots (older saved models)
         self.replay_buffer_kwargs.update(world_slots=spec.world_slots, prediction_steps=spec.prediction_steps)
         super()._setup_model()
+        if self.rejected_goals > 0:
+            self._rejected = RejectedGoals(
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                spec.world_slots,
+                spec.prediction_steps,
+                device=self.device,
+            )
         self._build_targets()
 
     def _build_targets(self) -> None:
@@ -454,7 +481,8 @@ class IRP(DDPG):
             )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_world_spec", "_target_builder", "_guide_builder", "_first_step"]
+        excluded = ["_world_spec", "_target_builder", "_guide_builder", "_first_step", "_rejected"]
+        return [*super()._excluded_save_params(), *excluded]
 
     # ------------------------------------------------------------------ save / load
     def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
@@ -561,6 +589,9 @@ class IRP(DDPG):
         assert self._last_world is not None, "IRP._last_world is not set (call learn())"
         assert self.env is not None
         replay_buffer.pending_world = self._last_world  # type: ignore[attr-defined]
+        if self._rejected is not None:
+            # the policy's goals where the filter replaced them (no VecNormalize: _last_obs is the original)
+            self._rejected.add(self._last_obs, buffer_action, self._last_world, infos)  # type: ignore[arg-type]
         # the executed action: the env's safety filter may have replaced the policy's (sb3_irp.common.actions)
         buffer_action = executed_actions(buffer_action, infos)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
@@ -587,6 +618,8 @@ class IRP(DDPG):
             with th.no_grad():
                 # the stored rows first, then the counterfactual ones (none by default)
                 batch = with_counterfactual_actions(replay_data, self.counterfactual_actions, self._first_step)
+                if self._rejected is not None and self._rejected.size() >= self.rejected_goals:
+                    batch = with_rows(batch, self._rejected.sample(self.rejected_goals, self._first_step))
                 out = self._target_builder(batch, self.actor_target, self.critic_target)
                 target_q_values = out.target
                 out = TargetOutput(*(x[: replay_data.actions.shape[0]] for x in out))  # diagnostics: stored rows
@@ -645,6 +678,8 @@ class IRP(DDPG):
             self.logger.record("train/bootstrap_clipped_frac", np.mean(clipped_fracs))
         if self.bootstrap_floor != "none":
             self.logger.record("train/bootstrap_floored_frac", np.mean(floored_fracs))
+        if self._rejected is not None:
+            self.logger.record("train/rejected_goals_stored", self._rejected.size())
         if guide_gaps:
             self.logger.record("train/guide_gap_mean", np.mean(guide_gaps))
             self.logger.record("train/guide_improved_frac", np.mean(guide_moved))
