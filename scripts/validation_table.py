@@ -138,7 +138,26 @@ def pairs_markdown(a: str, b: str, gains: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict) -> list[dict]:
+def trained_run(result: dict, env: str, seed: int, runs: dict) -> dict | None:
+    """The ``runs.tsv`` row that trained the model an evaluation-only result evaluated (a label of
+    ``results/validation/<study>/evals.tsv``, e.g. a model re-evaluated with another env config): the row of the
+    same env and seed (not a checkpoint's) whose training folder (``-f DIR``) holds the result's ``model``;
+    ``None`` if there is none."""
+    model = str(result.get("model", ""))
+    for (run_label, run_env, run_seed), run in runs.items():
+        if "@" in run_label:  # a checkpoint's evaluation (validation_checkpoints.py), not a training run
+            continue
+        folder = re.search(r"(?:^|\s)-f (\S+)", run["command"])
+        if run_env == env and run_seed == seed and folder and model.startswith(folder.group(1).rstrip("/") + "/"):
+            return run
+    return None
+
+
+def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict, study: Path | None = None) -> list[dict]:
+    """One row per (label, env): rates averaged over seeds, the success interval, and from ``runs.tsv`` the
+    training minutes, budget and policy frequency. A label evaluated without training (not in ``runs.tsv``) takes
+    its budget from the run that trained the evaluated model (:func:`trained_run`) and its frequency from its
+    evaluation JSON (``study`` given) or that run; its training minutes stay unmeasured (``nan``)."""
     out = []
     for (label, env), by_seed in sorted(cells.items()):
         seeds = sorted(by_seed)
@@ -150,9 +169,15 @@ def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict) -> list[dict
         row["episodes"] = by_seed[seeds[0]]["episodes"]
         minutes = [runs[(label, env, s)]["train_seconds"] / 60 for s in seeds if (label, env, s) in runs]
         row["train_minutes"] = float(np.mean(minutes)) if minutes else math.nan
-        budgets = {runs[(label, env, s)]["n_timesteps"] for s in seeds if (label, env, s) in runs}
+        own = {s: runs[(label, env, s)] for s in seeds if (label, env, s) in runs}
+        if not own:  # evaluation only: the runs that trained the evaluated models
+            own = {s: run for s in seeds if (run := trained_run(by_seed[s], env, s, runs)) is not None}
+            if study is not None:
+                own = {s: {**run, "policy_frequency": policy_frequency(study / label / env / f"seed{s}.json", run["command"])}
+                       for s, run in own.items()}  # fmt: skip
+        budgets = {run["n_timesteps"] for run in own.values()}
         row["n_timesteps"] = budgets.pop() if len(budgets) == 1 else None
-        freqs = {runs[(label, env, s)]["policy_frequency"] for s in seeds if (label, env, s) in runs}
+        freqs = {run["policy_frequency"] for run in own.values()}
         row["policy_frequency"] = freqs.pop() if len(freqs) == 1 else None
         out.append(row)
     return out
@@ -312,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"exported {export_curves(args.study, args.export_curves, runs)} curves")
     cells = load_cells(args.study)
-    table = rows(cells, runs)
+    table = rows(cells, runs, args.study)
     if not table:
         print(f"validation_table: no seed<k>.json under {args.study}/<label>/<env>/", file=sys.stderr)
         return 2

@@ -75,6 +75,39 @@ def test_policy_frequency_comes_from_the_evaluated_env_config(tmp_path):
     assert table.policy_frequency(result, "python -m sb3_irp.train --algo rp") == 10
 
 
+def test_an_evaluation_only_label_takes_the_budget_of_the_run_that_trained_its_model(tmp_path):
+    """A model re-evaluated under another label (not in ``runs.tsv``): the table gives it the budget of the
+    ``runs.tsv`` row whose ``-f`` folder holds the model (not a checkpoint row's, not another label's whose name
+    is a prefix), the frequency of its own evaluation JSON, and no training minutes."""
+    vt = load_script()
+    study = tmp_path / "period"
+    for label, freq in (("rp5", 5), ("irp5", 10)):
+        write_cell(study, label, "irp-traffic-v0", 100, 0.5, 600.0, freq)
+    with (study / "runs.tsv").open("a") as f:
+        f.write("2026-01-01T00:00:00Z\tabc1234\trp5@10000\tirp-traffic-v0\t100\t10000\tnan\t"
+                "python -m sb3_irp.evaluate --model logs/rp5/rp/x/rl_model_10000_steps.zip\n")  # fmt: skip
+    lines = (study / "runs.tsv").read_text().splitlines()
+    lines = [line.replace("--algo rp ", "--algo rp -f logs/rp5 ") if "\trp5\t" in line else line for line in lines]
+    lines = [line.replace("--algo rp ", "--algo rp -f logs/irp5 ") if "\tirp5\t" in line else line for line in lines]
+    lines = [line.replace("\t30000\t", "\t20000\t") if "\tirp5\t" in line else line for line in lines]
+    (study / "runs.tsv").write_text("\n".join(lines) + "\n")
+    out = study / "rp5_alone" / "irp-traffic-v0"
+    out.mkdir(parents=True)
+    data = json.loads((study / "rp5" / "irp-traffic-v0" / "seed100.json").read_text())
+    data.update(model="logs/rp5/rp/irp-traffic-v0_1/irp-traffic-v0.zip", env_kwargs={"config": {"policy_frequency": 5}})
+    (out / "seed100.json").write_text(json.dumps(data))
+    table = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study), study)}
+    alone = table["rp5_alone"]
+    assert alone["n_timesteps"] == 30000 and alone["policy_frequency"] == 5 and math.isnan(alone["train_minutes"])
+    data["model"] = "logs/irp5/rp/irp-traffic-v0_1/irp-traffic-v0.zip"
+    (out / "seed100.json").write_text(json.dumps(data))
+    assert vt.rows(vt.load_cells(study), vt.read_runs(study), study)[-1]["n_timesteps"] == 20000
+    data["model"] = "elsewhere/model.zip"
+    (out / "seed100.json").write_text(json.dumps(data))
+    alone = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study), study)}["rp5_alone"]
+    assert alone["n_timesteps"] is None and alone["policy_frequency"] is None
+
+
 def test_paired_gains_on_common_seeds(tmp_path, capsys):
     """``--pair A B``: per scenario, the mean over the seeds both labels have of ``A - B`` with the paired t
     interval (not the difference of two unpaired means); a label with no common seed in a scenario gives no
