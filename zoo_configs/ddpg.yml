@@ -65,9 +65,10 @@ irp-obstacles-v0: &defaults
       # 3e4 steps, seeds 100-102, scenarios 1-4, trained and evaluated with it against the defaults without it:
       # IRP+UP 94.4 / 85.6 / 77.8 / 86.7 % against 78.9 / 24.4 / 33.3 / 56.7, collisions 0 / 1.1 / 0 / 0 against
       # 12.2 / 5.6 / 11.1 / 24.4; IRP 95.6 / 90.0 / 80.0 / 92.2 against 74.4 / 52.2 / 30.0 / 52.2; Baseline 2
-      # 92.2 / 78.9 / 75.6 / 76.7 against 3.3 / 4.4 / 12.2 / 0.0, with 7.8-17.8 % collisions; RP not trained with it
-      # (results/validation/period/README.md, eleventh slice). A policy trained with it relies on it: IRP+UP's
-      # models crash in 47-100 % of the episodes without it. --env-kwargs "config:dict(safety_filter=False)" gives the
+      # 92.2 / 78.9 / 75.6 / 76.7 against 3.3 / 4.4 / 12.2 / 0.0, with 7.8-17.8 % collisions; RP 96.7 / 98.9 / 92.2 / 92.2
+      # against 85.6 / 66.7 / 42.2 / 48.9 (results/validation/period/README.md, eleventh and twelfth slices). A policy
+      # trained with it relies on it: IRP+UP's, IRP's and RP's models crash in 47-100 % of the episodes without it.
+      # --env-kwargs "config:dict(safety_filter=False)" gives the
       # paper's stack
       safety_filter: true
   # the paper's curves: rolling means over the last 100 training episodes of reward per time step,
