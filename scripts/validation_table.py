@@ -70,10 +70,14 @@ def read_runs(study: Path) -> dict[tuple[str, str, int], dict]:
 def policy_frequency(result: Path, command: str) -> int:
     """The run's decisions per second: the env config its evaluation JSON records (the model's own, zoo
     defaults included), else a ``policy_frequency=`` in its command, else the env's default 10."""
-    if result.is_file():
-        config = (json.loads(result.read_text()).get("env_kwargs") or {}).get("config") or {}
-        if "policy_frequency" in config:
-            return int(config["policy_frequency"])
+    return result_frequency(json.loads(result.read_text()) if result.is_file() else None, command)
+
+
+def result_frequency(result: dict | None, command: str) -> int:
+    """:func:`policy_frequency` of an evaluation JSON already loaded (``None``: no JSON)."""
+    config = ((result or {}).get("env_kwargs") or {}).get("config") or {}
+    if "policy_frequency" in config:
+        return int(config["policy_frequency"])
     freq = re.search(r"policy_frequency=(\d+)", command)
     return int(freq.group(1)) if freq else 10
 
@@ -153,11 +157,11 @@ def trained_run(result: dict, env: str, seed: int, runs: dict) -> dict | None:
     return None
 
 
-def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict, study: Path | None = None) -> list[dict]:
+def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict) -> list[dict]:
     """One row per (label, env): rates averaged over seeds, the success interval, and from ``runs.tsv`` the
     training minutes, budget and policy frequency. A label evaluated without training (not in ``runs.tsv``) takes
-    its budget from the run that trained the evaluated model (:func:`trained_run`) and its frequency from its
-    evaluation JSON (``study`` given) or that run; its training minutes stay unmeasured (``nan``)."""
+    its budget from the run that trained the evaluated model (:func:`trained_run`) and its frequency from its own
+    evaluation JSON, else that run's command; its training minutes stay unmeasured (``nan``)."""
     out = []
     for (label, env), by_seed in sorted(cells.items()):
         seeds = sorted(by_seed)
@@ -172,9 +176,7 @@ def rows(cells: dict[tuple[str, str], dict[int, dict]], runs: dict, study: Path 
         own = {s: runs[(label, env, s)] for s in seeds if (label, env, s) in runs}
         if not own:  # evaluation only: the runs that trained the evaluated models
             own = {s: run for s in seeds if (run := trained_run(by_seed[s], env, s, runs)) is not None}
-            if study is not None:
-                own = {s: {**run, "policy_frequency": policy_frequency(study / label / env / f"seed{s}.json", run["command"])}
-                       for s, run in own.items()}  # fmt: skip
+            own = {s: {**run, "policy_frequency": result_frequency(by_seed[s], run["command"])} for s, run in own.items()}
         budgets = {run["n_timesteps"] for run in own.values()}
         row["n_timesteps"] = budgets.pop() if len(budgets) == 1 else None
         freqs = {run["policy_frequency"] for run in own.values()}
@@ -337,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         print(f"exported {export_curves(args.study, args.export_curves, runs)} curves")
     cells = load_cells(args.study)
-    table = rows(cells, runs, args.study)
+    table = rows(cells, runs)
     if not table:
         print(f"validation_table: no seed<k>.json under {args.study}/<label>/<env>/", file=sys.stderr)
         return 2

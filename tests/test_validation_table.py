@@ -96,15 +96,15 @@ def test_an_evaluation_only_label_takes_the_budget_of_the_run_that_trained_its_m
     data = json.loads((study / "rp5" / "irp-traffic-v0" / "seed100.json").read_text())
     data.update(model="logs/rp5/rp/irp-traffic-v0_1/irp-traffic-v0.zip", env_kwargs={"config": {"policy_frequency": 5}})
     (out / "seed100.json").write_text(json.dumps(data))
-    table = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study), study)}
+    table = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study))}
     alone = table["rp5_alone"]
     assert alone["n_timesteps"] == 30000 and alone["policy_frequency"] == 5 and math.isnan(alone["train_minutes"])
     data["model"] = "logs/irp5/rp/irp-traffic-v0_1/irp-traffic-v0.zip"
     (out / "seed100.json").write_text(json.dumps(data))
-    assert vt.rows(vt.load_cells(study), vt.read_runs(study), study)[-1]["n_timesteps"] == 20000
+    assert vt.rows(vt.load_cells(study), vt.read_runs(study))[-1]["n_timesteps"] == 20000
     data["model"] = "elsewhere/model.zip"
     (out / "seed100.json").write_text(json.dumps(data))
-    alone = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study), study)}["rp5_alone"]
+    alone = {r["label"]: r for r in vt.rows(vt.load_cells(study), vt.read_runs(study))}["rp5_alone"]
     assert alone["n_timesteps"] is None and alone["policy_frequency"] is None
 
 
