@@ -22,6 +22,11 @@ figure holds every label of the study).
 gain of ``A`` over ``B`` in success and collision rate: the mean over the common seeds of ``A - B`` (both
 trained on the same seed and evaluated on the same episodes) with its 95 % Student-t interval over seeds.
 
+``--budget NAME LABEL...`` (repeatable) also draws ``<study>/NAME.png`` and prints a table of **validation**
+success against training budget for those labels: each label's runs at the budget ``runs.tsv`` records and its
+checkpoints' evaluations ``<label>@<n>`` (``scripts/validation_checkpoints.py``) at ``n`` env steps, mean over
+seeds per scenario (the campaign budget is chosen from these, not from the training curves).
+
 ``--export-curves LOGS`` first reads the TensorBoard runs under ``LOGS/<label>/tensorboard`` and writes
 ``<study>/<label>/<env>/seed<k>_curve.csv`` (env steps, driving hours, reward per step, collision and
 success rate), small files that are committed so that the figure needs no TensorBoard folder.
@@ -42,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from sb3_irp.common.io import save_figure, write_text
+from sb3_irp.registration import ENV_IDS
 
 METRICS = ("avg_reward_per_step", "collision_rate", "success_rate")
 RATES = ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "off_lane_at_goal_rate")
@@ -308,6 +314,86 @@ def plot_curves(study: Path, path: Path, labels: list[str] | None = None) -> lis
     return sorted({label for label, _ in curves})
 
 
+def scenario_order(envs: set[str]) -> list[str]:
+    """``envs`` in the paper's scenario order (1-4, :data:`sb3_irp.registration.ENV_IDS`), unknown ids last."""
+    known = list(ENV_IDS)
+    return sorted(envs, key=lambda env: (known.index(env) if env in known else len(known), env))
+
+
+def budget_curves(
+    cells: dict[tuple[str, str], dict[int, dict]], runs: dict, labels: list[str]
+) -> dict[tuple[str, str], dict[int, dict[int, float]]]:
+    """Validation success against budget: for each label of ``labels`` and env, ``{env steps: {seed: success}}``
+    over the label's own runs and its checkpoints' evaluations (``<label>@<n>``, ``validation_checkpoints.py``),
+    each at the budget its ``runs.tsv`` row records; results without a row are left out."""
+    out: dict[tuple[str, str], dict[int, dict[int, float]]] = defaultdict(lambda: defaultdict(dict))
+    for (cell_label, env), seeds in cells.items():
+        base = cell_label.split("@")[0]
+        if base not in labels:
+            continue
+        for seed, result in seeds.items():
+            run = runs.get((cell_label, env, seed))
+            if run is not None:
+                out[(base, env)][run["n_timesteps"]][seed] = float(result["success_rate"])
+    return {key: dict(sorted(steps.items())) for key, steps in sorted(out.items())}
+
+
+def budget_markdown(curves: dict[tuple[str, str], dict[int, dict[int, float]]]) -> str:
+    """Per label and budget, the mean success over seeds per scenario (``(n)``: seeds) and the mean over the
+    scenarios where every scenario has a result at that budget."""
+    envs = scenario_order({env for _, env in curves})
+    labels = sorted({label for label, _ in curves})
+    lines = [
+        "| label | env steps | " + " | ".join(envs) + " | mean |",
+        "| --- | --- | " + " | ".join("---" for _ in envs) + " | --- |",
+    ]
+    for label in labels:
+        budgets = sorted({n for (lab, _), steps in curves.items() if lab == label for n in steps})
+        for n in budgets:
+            means = [
+                float(np.mean(list(curves[(label, env)][n].values()))) if n in curves.get((label, env), {}) else None
+                for env in envs
+            ]
+            cols = [
+                "-" if m is None else f"{pct(m)} ({len(curves[(label, env)][n])})" for m, env in zip(means, envs, strict=True)
+            ]
+            mean = "-" if any(m is None for m in means) else pct(float(np.mean(means)))
+            lines.append(f"| {label} | {n:.0e} | " + " | ".join(cols) + f" | {mean} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_budget(curves: dict[tuple[str, str], dict[int, dict[int, float]]], path: Path) -> None:
+    """Draw validation success against env steps, one panel per scenario: per label the mean over seeds
+    (line) and each seed's result (dots), each label in one colour across the panels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    envs = scenario_order({env for _, env in curves})
+    colors = label_colors([label for label, _ in curves])
+    most = max(n for steps in curves.values() for n in steps)
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.5 * len(envs), 3.8), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        for (label, e), steps in curves.items():
+            if e != env:
+                continue
+            xs = np.array(sorted(steps))
+            ax.plot(xs, [np.mean(list(steps[n].values())) for n in xs], "-o", color=colors[label], ms=4,
+                    label=f"{label} (max {max(len(v) for v in steps.values())} seeds)")  # fmt: skip
+            for n in xs:
+                ax.plot([n] * len(steps[n]), list(steps[n].values()), ".", color=colors[label], alpha=0.35)
+        ax.set_title(env)
+        ax.set_xlim(0, 1.05 * most)  # one x range in every panel
+        ax.set_xlabel("env steps (training budget)")
+        ax.set_ylabel("validation success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("study", type=Path)
@@ -319,6 +405,15 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         metavar=("NAME", "LABEL"),
         help="also draw <study>/NAME.png with the curves of the given labels only (repeatable)",
+    )
+    parser.add_argument(
+        "--budget",
+        nargs="+",
+        action="append",
+        default=[],
+        metavar=("NAME", "LABEL"),
+        help="also draw <study>/NAME.png and print a table of validation success against budget for the given "
+        "labels, from their runs and their checkpoints' evaluations <label>@<n> (repeatable)",
     )
     parser.add_argument(
         "--pair",
@@ -351,6 +446,11 @@ def main(argv: list[str] | None = None) -> int:
         if not labels or unknown:
             print(f"validation_table: --figure {name} needs labels of {args.study}, unknown: {unknown}", file=sys.stderr)
             return 2
+    for name, *labels in args.budget:
+        unknown = sorted(set(labels) - known)
+        if not labels or unknown:
+            print(f"validation_table: --budget {name} needs labels of {args.study}, unknown: {unknown}", file=sys.stderr)
+            return 2
     for a, b in args.pair:
         if not {a, b} <= known:
             print(f"validation_table: --pair {a} {b}: unknown labels {sorted({a, b} - known)}", file=sys.stderr)
@@ -360,6 +460,11 @@ def main(argv: list[str] | None = None) -> int:
     print(markdown(table))
     for a, b in args.pair:
         print(pairs_markdown(a, b, paired_gains(cells, a, b)))
+    for name, *labels in args.budget:
+        curves = budget_curves(cells, runs, labels)
+        plot_budget(curves, args.study / f"{name}.png")
+        figures.append(f"{name}.png")
+        print(budget_markdown(curves))
     print(f"wrote {args.study / 'table.md'}, table.csv" + (", curves.png" if drew else " (no curves)"), *figures, sep=", ")
     return 0
 

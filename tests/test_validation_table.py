@@ -209,3 +209,28 @@ def test_a_label_has_one_colour_in_every_panel(tmp_path, monkeypatch):
     assert colour["a"] != colour["b"]
     many = vt.label_colors([f"l{i}" for i in range(15)])
     assert len(set(many.values())) == 15 and many == vt.label_colors([f"l{i}" for i in reversed(range(15))])
+
+
+def test_budget_curves_join_a_label_with_its_checkpoints(tmp_path):
+    """``--budget``: a label's final runs and its ``<label>@<n>`` checkpoint evaluations become success against
+    the budget each ``runs.tsv`` row records, mean over seeds per scenario; other labels stay out."""
+    vt = load_script()
+    study = tmp_path / "period"
+    for seed, final, early in ((100, 0.9, 0.5), (101, 0.7, 0.3)):
+        write_cell(study, "irp", "irp-traffic-v0", seed, final, 600.0, 5)
+        write_cell(study, "irp@10000", "irp-traffic-v0", seed, early, float("nan"), 5)
+    write_cell(study, "irp", "irp-obstacles-v0", 100, 1.0, 600.0, 5)
+    write_cell(study, "rp", "irp-traffic-v0", 100, 0.1, 600.0, 5)
+    tsv = study / "runs.tsv"  # write_cell records 30000 steps: the checkpoint rows get their own budget
+    tsv.write_text("\n".join(
+        line.replace("\t30000\t", "\t10000\t") if "\tirp@10000\t" in line else line for line in tsv.read_text().splitlines()
+    ) + "\n")  # fmt: skip
+    curves = vt.budget_curves(vt.load_cells(study), vt.read_runs(study), ["irp"])
+    assert set(curves) == {("irp", "irp-traffic-v0"), ("irp", "irp-obstacles-v0")}
+    assert curves[("irp", "irp-traffic-v0")] == {10000: {100: 0.5, 101: 0.3}, 30000: {100: 0.9, 101: 0.7}}
+    md = vt.budget_markdown(curves)
+    # traffic: 40 % at 1e4 (no obstacles result there: no mean over scenarios), 80 % at 3e4, mean (100 + 80) / 2
+    assert "| irp | 1e+04 | - | 40.0 (2) | - |" in md and "| irp | 3e+04 | 100.0 (1) | 80.0 (2) | 90.0 |" in md
+    assert md.index("irp-obstacles-v0") < md.index("irp-traffic-v0")  # the scenarios in the paper's order
+    assert vt.main([str(study), "--budget", "steps", "irp"]) == 0 and (study / "steps.png").stat().st_size > 0
+    assert vt.main([str(study), "--budget", "bad", "nope"]) == 2
