@@ -49,9 +49,10 @@ methods:
 scenarios: [irp-obstacles-v0, irp-traffic-v0, irp-lane-change-v0, irp-overtake-v0]
 seeds: [0, 1, 2, 3, 4]
 
-# the zoo configs' budget: 6e4 steps of 0.2 s (3.3 driving hours), chosen so that one run of any method takes at
-# most 30 min on one core (docs/algorithm.md, "Policy period, networks and budget")
-budget: {n_timesteps: 60000}
+# the zoo configs' budget: 3e4 steps of 0.2 s (1.7 driving hours), where validation success against steps levels
+# off at the defaults; a run of any method takes 3-11 min on one core (docs/algorithm.md, "Policy period, networks
+# and budget")
+budget: {n_timesteps: 30000}
 
 # the test protocol (docs/usage.md, "Experiment protocol"): 200 episodes, episode i reset with seed 10000 + i
 evaluation: {episodes: 200, seed: 10000}

@@ -12,12 +12,14 @@
 
 # scenario 1: lane following with static obstacles
 irp-obstacles-v0: &defaults
-  # budget: 6e4 environment steps at 5 Hz (3.3 driving hours; the paper: 2e5 steps of 0.1 s, 5.6 h) per scenario
-  # and seed, the same for all methods (the x axis of the paper's curves): the most that keeps one run of the
-  # slowest method within 30 min on one core. IRP+UP at these defaults (the slowest, with the search-guided actor)
-  # took 21-26 min per 6e4-step validation run, two side by side on the 2 cores, and gained -6 to +6 points of
-  # success over its own 3e4-step checkpoints (docs/algorithm.md, "Policy period, networks and budget")
-  n_timesteps: !!float 6e4
+  # budget: 3e4 environment steps at 5 Hz (1.7 driving hours; the paper: 2e5 steps of 0.1 s, 5.6 h) per scenario
+  # and seed, the same for all methods (the x axis of the paper's curves): where validation success against steps
+  # levels off at these defaults (checkpoints on the validation episodes). RP is at its level from 1e4 steps; IRP+UP
+  # trained to 6e4 gained +1.7 points mean over the scenarios against its own 3e4-step checkpoints (2 seeds; two
+  # runs of one seed and budget differ by up to 6.7); Baseline 2 lost 5.4 (traffic -18.9). Every defaults-at-3e4
+  # number of the method study is then the campaign's setting. A run takes 3-11 min at 3e4 steps (IRP+UP 20-24 min
+  # at 6e4), two side by side on the 2 cores (results/validation/period/README.md, twelfth and thirteenth slices)
+  n_timesteps: !!float 3e4
   policy: MlpPolicy
   # two hidden layers of 128 units (the DDPG paper's 400 and 300 cost 2-4x more per update and did not fit
   # the 30-min budget; the method study's runs used 128 x 128: results/validation/period); two critics
