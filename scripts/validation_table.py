@@ -441,16 +441,12 @@ def main(argv: list[str] | None = None) -> int:
     write_text(args.study / "table.md", markdown(table))
     write_text(args.study / "table.csv", csv_text(table))
     known = {r["label"] for r in table}
-    for name, *labels in args.figure:
-        unknown = sorted(set(labels) - known)
-        if not labels or unknown:
-            print(f"validation_table: --figure {name} needs labels of {args.study}, unknown: {unknown}", file=sys.stderr)
-            return 2
-    for name, *labels in args.budget:
-        unknown = sorted(set(labels) - known)
-        if not labels or unknown:
-            print(f"validation_table: --budget {name} needs labels of {args.study}, unknown: {unknown}", file=sys.stderr)
-            return 2
+    for flag, specs in (("--figure", args.figure), ("--budget", args.budget)):
+        for name, *labels in specs:
+            unknown = sorted(set(labels) - known)
+            if not labels or unknown:
+                print(f"validation_table: {flag} {name} needs labels of {args.study}, unknown: {unknown}", file=sys.stderr)
+                return 2
     for a, b in args.pair:
         if not {a, b} <= known:
             print(f"validation_table: --pair {a} {b}: unknown labels {sorted({a, b} - known)}", file=sys.stderr)
