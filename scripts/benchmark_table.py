@@ -18,8 +18,10 @@ import sys
 from pathlib import Path
 
 from sb3_irp.common.io import save_figure, write_text
+from sb3_irp.registration import ENV_IDS
 
-SCENARIOS = ("irp-obstacles-v0", "irp-traffic-v0", "irp-lane-change-v0", "irp-overtake-v0")
+#: the four scenarios in the paper's order (the registry's order)
+SCENARIOS = tuple(ENV_IDS)
 POLICIES = ("zero", "random", "lane_keeper", "lattice")
 RATES = (
     ("success", "success_rate", "success_ci"),
