@@ -1,7 +1,7 @@
 """``python -m sb3_irp.zoo.quickstart``: a pretrained IRP+UP agent in traffic, then a short training run.
 
 First, the first pretrained model the repository ships among :data:`PRETRAINED` (``results/models/``, see
-its README: the campaign's IRP+UP in traffic once it exists, until then the best current run) is evaluated
+its README: the campaign's IRP+UP in traffic once it exists, else on scenario 1) is evaluated
 on a few validation episodes (seeds from 20000) and a GIF of the first one it succeeds in is written: the
 product working. Then the training demo:
 Runs ``python -m sb3_irp.train --algo irp_up --env irp-obstacles-v0`` with ``zoo_configs/irp_up.yml`` and a
@@ -24,8 +24,13 @@ from pathlib import Path
 ALGO = "irp_up"
 ENV = "irp-obstacles-v0"
 MODELS = Path(__file__).resolve().parents[2] / "results" / "models"  # next to the package in a source checkout
-#: the shipped models the demo looks for, in order: the campaign's IRP+UP in traffic, then the best current run
-PRETRAINED = (MODELS / "irp_up-irp-traffic-v0.zip", MODELS / "rp-irp-obstacles-v0.zip")
+#: the shipped models the demo looks for, in order: the campaign's seed-0 IRP+UP in traffic, then on scenario 1,
+#: then the method study's RP run of scenario 1
+PRETRAINED = (
+    MODELS / "irp_up-irp-traffic-v0.zip",
+    MODELS / "irp_up-irp-obstacles-v0.zip",
+    MODELS / "rp-irp-obstacles-v0.zip",
+)
 
 
 def show_pretrained(model: Path, out_dir: Path, tries: int = 10) -> dict | None:
