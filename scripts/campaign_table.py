@@ -248,22 +248,45 @@ def bootstrap_band(stack: np.ndarray, reps: int, seed: int = 0) -> tuple[np.ndar
         return mean, np.nanquantile(means, 0.025, axis=0), np.nanquantile(means, 0.975, axis=0)
 
 
+def method_styles(methods: list[str]) -> dict[str, tuple[str, str]]:
+    """A distinct ``(color, linestyle)`` per method for the figures.
+
+    The five methods of the paper keep the colours of ``sb3_irp.zoo.plot_curves`` with solid lines; a
+    ``<algo>_paper`` row takes its algorithm's colour, dashed; every other row (``ddpg_nstep``, the reference
+    policies) the next colour of a palette that none of those use, solid (Figure 5 draws a reference policy as
+    a dotted level in its colour).
+    """
+    from sb3_irp.zoo.plot_curves import COLORS
+
+    extra = iter(["tab:purple", "tab:olive", "tab:cyan", "tab:pink", "tab:green", "black", "gold", "navy"])
+    styles: dict[str, tuple[str, str]] = {}
+    for method in methods:
+        if method in COLORS:
+            styles[method] = (COLORS[method], "-")
+        elif method.endswith("_paper") and method.removesuffix("_paper") in COLORS:
+            styles[method] = (COLORS[method.removesuffix("_paper")], "--")
+        else:
+            styles[method] = (next(extra, "tab:gray"), "-")
+    return styles
+
+
 def plot_fig5(out: Path, results: list[dict[str, Any]], methods: list[str], envs: list[str], reps: int) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_irp.zoo.plot_curves import COLORS, grid_stack
+    from sb3_irp.zoo.plot_curves import grid_stack
 
+    styles = method_styles(methods)
     fig, axes = plt.subplots(len(envs), len(METRICS), figsize=(4.2 * len(METRICS), 2.8 * len(envs)), squeeze=False)
     handles: dict[str, Any] = {}
     for row, env in enumerate(envs):
         for col, metric in enumerate(METRICS):
             ax = axes[row][col]
-            for k, method in enumerate(methods):
+            for method in methods:
                 mine = [r for r in results if r["cell"]["method"] == method and r["cell"]["env"] == env]
-                color = COLORS.get(method, f"C{k % 10}")
+                color, ls = styles[method]
                 if mine and mine[0]["cell"].get("kind") == "policy":
                     value = float(np.mean([r["evaluation"][metric] for r in mine]))
                     handles[method] = ax.axhline(value, color=color, ls=":", lw=1.2)
@@ -276,7 +299,7 @@ def plot_fig5(out: Path, results: list[dict[str, Any]], methods: list[str], envs
                     continue
                 grid, stack = gs
                 mean, low, high = bootstrap_band(stack, reps)
-                (handles[method],) = ax.plot(grid, mean, color=color, lw=1.4)
+                (handles[method],) = ax.plot(grid, mean, color=color, ls=ls, lw=1.4)
                 if stack.shape[0] > 1:
                     ax.fill_between(grid, low, high, color=color, alpha=0.2, lw=0)
             if metric != "avg_reward_per_step":
@@ -305,20 +328,19 @@ def plot_profile(out: Path, results: list[dict[str, Any]], methods: list[str], e
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_irp.zoo.plot_curves import COLORS
-
+    styles = method_styles(methods)
     rly, _ = _rliable()
     taus = np.linspace(0.0, 1.0, 51)
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
-    for k, method in enumerate(methods):
+    for method in methods:
         matrix = complete_matrix(results, method, envs, "success_rate")
         if matrix.size == 0:
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             profile, cis = rly.create_performance_profile({method: matrix}, taus, reps=reps)
-        color = COLORS.get(method, f"C{k % 10}")
-        ax.plot(taus, profile[method], color=color, label=f"{ALGO_LABELS.get(method, method)} (n={matrix.shape[0]})")
+        color, ls = styles[method]
+        ax.plot(taus, profile[method], color=color, ls=ls, label=f"{ALGO_LABELS.get(method, method)} (n={matrix.shape[0]})")
         if matrix.shape[0] > 1:
             ax.fill_between(taus, cis[method][0], cis[method][1], color=color, alpha=0.2, lw=0)
     ax.set_xlabel(r"success rate $\tau$")

@@ -348,6 +348,22 @@ def test_campaign_table_on_synthetic_cells(tmp_path):
     assert np.isfinite(table.interval(np.array([[0.1], [0.2], [0.3]]), "iqm", 100)[1])
 
 
+def test_campaign_figures_draw_every_method_of_the_paper_campaign_in_its_own_style():
+    """13 rows (9 trained, 4 reference) are more than matplotlib's 10-colour cycle: no two may share a
+    (colour, line style), the paper's five keep their curve colours, and an ``<algo>_paper`` row is its
+    algorithm's colour dashed."""
+    spec = importlib.util.spec_from_file_location("campaign_table", REPO / "scripts" / "campaign_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    from sb3_irp.zoo.plot_curves import COLORS
+
+    methods = [m.name for m in load_campaign(REPO / "campaigns" / "paper.yml").methods]
+    styles = table.method_styles(methods)
+    assert len(methods) == 13 and len(set(styles.values())) == len(methods)
+    assert all(styles[algo] == (color, "-") for algo, color in COLORS.items())
+    assert styles["irp_up_paper"] == (COLORS["irp_up"], "--") and styles["ddpg_paper"] == (COLORS["ddpg"], "--")
+
+
 def test_reference_campaign_cells_are_the_paper_campaigns_reference_cells():
     """campaigns/reference.yml runs the reference rows of campaigns/paper.yml into the same folder: its cells
     must have the same ids and hashes as paper.yml's reference cells, or paper.yml would run them again."""
