@@ -20,7 +20,7 @@ import yaml
 from sb3_irp.campaign import expand_cells, load_campaign
 from sb3_irp.campaign.__main__ import main
 from sb3_irp.campaign.cells import result_path
-from sb3_irp.campaign.runner import estimate_s
+from sb3_irp.campaign.runner import estimate_s, git_commit
 
 REPO = Path(__file__).resolve().parent.parent
 HAVE_RAY = importlib.util.find_spec("ray") is not None
@@ -158,6 +158,26 @@ BAD = [
     ({"models": {"methods": ["ddpg"], "seed": 0}}, "models.folder: missing"),
     ({"models": {"methods": ["ddpg"], "seed": 0, "folder": "m", "every": 1}}, "models.every: unknown key"),
 ]
+
+
+def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
+    def git(*args):
+        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "runs.tsv").write_text("a\n")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    assert git_commit(tmp_path) == head
+    (tmp_path / "results" / "runs.tsv").write_text("a\nb\n")  # a run appended a row: same code
+    assert git_commit(tmp_path) == head
+    git("checkout", "--", "results")
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert git_commit(tmp_path) == head + "-dirty"
+    assert git_commit(tmp_path / "results") == head + "-dirty"  # the whole checkout counts, from any folder in it
 
 
 @pytest.mark.parametrize("change, expected", BAD, ids=[b[1].split(":")[0] for b in BAD])

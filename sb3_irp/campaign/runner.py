@@ -54,15 +54,24 @@ PROGRESS_STALE_S = 60.0
 GRIDS = "grids"
 
 
-def git_commit() -> str:
-    """``git rev-parse HEAD`` of the checkout holding this package (``-dirty`` with uncommitted tracked changes),
-    else ``"unknown"``."""
-    root = Path(__file__).resolve().parent.parent.parent
+#: tracked paths whose changes do not change how a cell trains or is evaluated: a ``-dirty`` commit means code
+#: or configuration, not the results that the runner and other runs write while a campaign goes on
+RESULTS_PATHSPEC = ":(top,exclude)results"
+
+
+def git_commit(root: Path | None = None) -> str:
+    """``git rev-parse HEAD`` of the checkout holding this package (or ``root``), ``-dirty`` when a tracked file
+    outside ``results/`` differs from ``HEAD``; ``"unknown"`` outside a git checkout.
+
+    ``results/`` is left out of the check: the runner itself rewrites ``results/campaign/grids/`` and other
+    runs append to ``results/``, none of which changes the code a cell runs."""
+    root = Path(__file__).resolve().parent.parent.parent if root is None else Path(root)
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10)
         if head.returncode != 0:
             return "unknown"
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], cwd=root, capture_output=True, timeout=10).returncode
+        diff = ["git", "diff", "--quiet", "HEAD", "--", ":(top)", RESULTS_PATHSPEC]
+        dirty = subprocess.run(diff, cwd=root, capture_output=True, timeout=10).returncode
         return head.stdout.strip() + ("-dirty" if dirty == 1 else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
