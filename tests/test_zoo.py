@@ -60,7 +60,7 @@ def test_zoo_configs_fair_and_complete():
     loaded = {algo: yaml.safe_load((config_dir() / f"{algo}.yml").read_text()) for algo in ZOO_ALGOS}
     varied = {"env_kwargs"}  # action type and uncertainty flag, checked below
     irp_only = {"horizon", "clip_bootstrap", "counterfactual_actions", "bootstrap_candidates", "guide_candidates",
-                "guide_target", "bootstrap_floor"}  # fmt: skip
+                "guide_target", "guide_sampler", "bootstrap_floor"}  # fmt: skip
     reference = loaded["irp_up"][SCENARIOS[0]]
     assert reference["policy_kwargs"] == "dict(net_arch=[128, 128], n_critics=2)" and reference["gamma"] == 0.98
     assert reference["noise_type"] == "ornstein-uhlenbeck" and reference["noise_tau"] == 1.0
@@ -71,6 +71,8 @@ def test_zoo_configs_fair_and_complete():
             assert shared == {k: v for k, v in reference.items() if k not in varied | irp_only}, (algo, env)
             for key in irp_only:
                 assert (key in hp) == (algo in ("rp", "irp", "irp_up")), (algo, env, key)
+                if key in hp:  # the three reward-prediction methods share every option of their own
+                    assert hp[key] == loaded["rp"][env][key], (algo, env, key)
             if "clip_bootstrap" in hp:
                 assert hp["clip_bootstrap"] is True and hp["horizon"] == reference["horizon"], (algo, env)
                 # the two target extensions are off by default (validation, second slice)
