@@ -88,9 +88,9 @@ irp-obstacles-v0: &defaults
   # lane's centre, and passing a slow leader is a lane change at speed. Mean validation success at 3e4 steps, lane
   # centres against uniform candidates on the same seeds (3 seeds, 30 episodes; scenarios 1 / 2 / 3 / 4):
   # IRP+UP 94.4 / 94.4 / 83.3 / 86.7 against 94.4 / 85.6 / 77.8 / 86.7 (collisions 0-2.2 % with both);
-  # IRP 96.7 / 95.6 / 80.0 / 86.7 against 98.3 / 90.0 / 80.0 / 90.0, with lane-change collisions 11.1 against
-  # 2.2 %; RP 98.3 / 97.8 / 94.4 / 95.0 against 96.7 / 98.9 / 92.2 / 93.3 (IRP and RP on scenarios 1 and 4: 2 seeds).
-  # Mean gains +3.6 / +0.1 / +1.1 points (IRP+UP / IRP / RP), every interval includes 0; no method loses on its mean
+  # IRP 97.8 / 95.6 / 80.0 / 90.0 against 95.6 / 90.0 / 80.0 / 92.2, with lane-change collisions 11.1 against
+  # 2.2 %; RP 97.8 / 97.8 / 94.4 / 95.6 against 96.7 / 98.9 / 92.2 / 92.2.
+  # Mean gains +3.6 / +1.4 / +1.4 points (IRP+UP / IRP / RP), every interval includes 0; no method loses on its mean
   # (results/validation/period/README.md, fifteenth and sixteenth slices). -params "guide_sampler:'uniform'" gives
   # uniform candidates
   guide_sampler: lanes
