@@ -161,8 +161,8 @@ BAD = [
 
 
 def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
-    def git(*args):
-        subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True)
+    def git(*args) -> str:
+        return subprocess.run(["git", *args], cwd=tmp_path, check=True, capture_output=True, text=True).stdout
 
     git("init", "-q")
     (tmp_path / "code.py").write_text("x = 1\n")
@@ -170,7 +170,7 @@ def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
     (tmp_path / "results" / "runs.tsv").write_text("a\n")
     git("add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "init")
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True, text=True).stdout.strip()
+    head = git("rev-parse", "HEAD").strip()
     assert git_commit(tmp_path) == head
     (tmp_path / "results" / "runs.tsv").write_text("a\nb\n")  # a run appended a row: same code
     assert git_commit(tmp_path) == head
