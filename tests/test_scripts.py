@@ -32,6 +32,7 @@ RESEARCH = (
     "pass_value.py",
     "collisions.py",
     "timeouts.py",
+    "filter_hold.py",
 )
 
 
@@ -628,3 +629,33 @@ def test_timeouts_names_a_slow_leader_the_target_lane_and_the_lattices_pass():
     assert module.classify(facts) == "slow leader"
     assert module.classify(facts[1:] + facts[2:]) == "off the target lane"
     assert module.classify([{"behind_slow_leader": False, "in_target_lane": True}] * 2 + facts[1:2]) == "slow on a free lane"
+
+
+def test_holding_filter_offers_the_continuation_of_its_replacement_until_a_proposal_passes():
+    """research/filter_hold.py: after replacing an unsafe goal, the filter's next replacement may continue that
+    plan (with its candidate grid removed, the continuation is what it executes instead of the unsafe proposal);
+    a proposal that passes the check is executed unchanged and the held plan is forgotten."""
+    from envs.safety import SafetyFilter
+
+    module = load_script("filter_hold.py")
+    env = exact_env()
+    _, info = env.reset(seed=3)
+    spec, zero = env.unwrapped.world_spec, np.zeros(4, dtype=np.float32)
+    for _ in range(100):  # the constant zero goal drives into the first obstacle: find where the check says so
+        if SafetyFilter().unsafe(info["world"], spec, zero[None])[0]:
+            break
+        _, _, terminated, truncated, info = env.step(zero)
+        assert not (terminated or truncated)
+    world = info["world"]
+    filt = module.HoldingFilter()
+    first, filtered = filt(world, spec, zero)
+    assert filtered and not np.allclose(first, zero) and filt.lattice._goal is not None
+    keep = filt.lattice.continuation(world, spec)
+    assert keep is not None and not filt.unsafe(world, spec, keep[None])[0]
+    grid = filt.lattice.candidates
+    filt.lattice.candidates = lambda w, s: np.zeros((0, 4), dtype=np.float32)
+    second, filtered = filt(world, spec, zero)
+    assert filtered and np.allclose(second, keep)
+    filt.lattice.candidates = grid
+    passed, filtered = filt(world, spec, first)
+    assert not filtered and np.array_equal(passed, first) and filt.lattice._goal is None
