@@ -180,6 +180,20 @@ def test_commit_is_dirty_for_changed_code_not_for_changed_results(tmp_path):
     assert git_commit(tmp_path / "results") == head + "-dirty"  # the whole checkout counts, from any folder in it
 
 
+def test_each_cell_records_the_commit_checked_out_when_it_started(tmp_path, monkeypatch):
+    """A commit made while a campaign runs is the code of the cells started after it (each imports the checkout
+    afresh), so it is what their result files must name."""
+    import sb3_irp.campaign.runner as runner
+
+    calls = iter(f"commit{i}" for i in range(100))
+    monkeypatch.setattr(runner, "git_commit", lambda root=None: next(calls))
+    yml = write_campaign(tmp_path / "c.yml", "out", methods={"zero": {"policy": "zero"}},
+                         scenarios=[ENV, "irp-traffic-v0"])  # fmt: skip
+    assert main(["run", str(yml), "--workers", "1"]) == 0
+    commits = [json.loads(p.read_text())["commit"] for p in sorted((tmp_path / "out" / "cells").rglob("seed*.json"))]
+    assert sorted(commits) == ["commit0", "commit1"]
+
+
 @pytest.mark.parametrize("change, expected", BAD, ids=[b[1].split(":")[0] for b in BAD])
 def test_bad_campaign_files_one_line_errors(tmp_path, capsys, change, expected):
     yml = write_campaign(tmp_path / "bad.yml", "out", **change)

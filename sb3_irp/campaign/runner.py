@@ -379,7 +379,9 @@ def run_campaign(
     durations = durations_by_method(done_results)
     deadline = None if max_hours is None else time.time() + 3600.0 * max_hours
     unmeasured_started: dict[str, int] = {}
-    commit = git_commit()
+    # each cell's commit is read when it starts: a cell runs in a fresh process that imports the checkout as it is
+    # then, so a commit made while the campaign runs belongs to the cells started after it
+    commits: dict[str, str] = {}
     executor: LocalExecutor | RayExecutor | None = None
     running: dict[str, Cell] = {}
     last_display = 0.0
@@ -420,6 +422,7 @@ def run_campaign(
                 if estimate_s(startable, durations, kinds) is None:
                     kind = startable.definition["kind"]
                     unmeasured_started[kind] = unmeasured_started.get(kind, 0) + 1
+                commits[startable.id] = git_commit()
                 executor.submit(startable)
                 running[startable.id] = startable
                 echo(f"[campaign] start {startable.id}")
@@ -427,6 +430,7 @@ def run_campaign(
                 break
             for cell, result in executor.finished():
                 running.pop(cell.id, None)
+                commit = commits.pop(cell.id, "unknown")
                 with contextlib.suppress(FileNotFoundError):
                     progress_path(campaign.output, cell).unlink()
                 if "error" in result:
