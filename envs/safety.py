@@ -11,7 +11,7 @@ others, never the true future; Minkowski-inflated with the propagated covariance
 which is :meth:`sb3_irp.policies.LatticePolicy.score` with ``margins=False``: the participants' own
 boxes, the check IRP's targets end their rollouts with. A safe ``a`` is executed unchanged. An unsafe
 ``a`` is replaced by the lattice planner's decision among its grid and ``a`` itself
-(:meth:`LatticePolicy.score` with its safety margins, then without, :func:`select`): the feasible
+(:meth:`LatticePolicy.decide`: its score with its safety margins, then without, then :func:`select`): the feasible
 candidate of highest predicted return, else the one whose first collision comes last.
 
 Why: the trained goal policies' crashes are plans the world model had marked as colliding, driven
@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_irp.policies.lattice import LatticePolicy, select
+from sb3_irp.policies.lattice import LatticePolicy
 from sb3_irp.world.layout import WorldSpec
 
 
@@ -54,9 +54,5 @@ class SafetyFilter:
         if not self.unsafe(world, spec, a[None])[0]:
             return a, False
         cands = np.concatenate([self.lattice.candidates(world, spec), a[None]], axis=0)
-        h = world["others"].shape[1] - 1
-        s = self.lattice.score(world, spec, cands)
-        if not (s.first_end >= h).any():
-            s = self.lattice.score(world, spec, cands, margins=False, egos=s.egos)
-        k = select(s.returns, s.first_end, h)
-        return s.actions[k].astype(np.float32), k != len(cands) - 1
+        chosen, k = self.lattice.decide(world, spec, cands)
+        return chosen.astype(np.float32), k != len(cands) - 1

@@ -34,7 +34,7 @@ import envs  # noqa: F401  (registers the gymnasium ids)
 from envs.safety import SafetyFilter
 from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
 from sb3_irp.policies.common import goal_of
-from sb3_irp.policies.lattice import LatticePolicy, select
+from sb3_irp.policies.lattice import LatticePolicy
 from sb3_irp.world.layout import WorldSpec
 
 
@@ -56,12 +56,8 @@ class HoldingFilter(SafetyFilter):
         keep = self.lattice.continuation(world, spec)
         parts = [self.lattice.candidates(world, spec)] + ([] if keep is None else [keep[None]]) + [a[None]]
         cands = np.concatenate(parts, axis=0)
-        h = world["others"].shape[1] - 1
-        s = self.lattice.score(world, spec, cands)
-        if not (s.first_end >= h).any():
-            s = self.lattice.score(world, spec, cands, margins=False, egos=s.egos)
-        k = select(s.returns, s.first_end, h)
-        chosen = s.actions[k].astype(np.float32)
+        chosen, k = self.lattice.decide(world, spec, cands)
+        chosen = chosen.astype(np.float32)
         self.lattice._goal = np.asarray(goal_of(chosen, world, spec), dtype=np.float64)
         return chosen, k != len(cands) - 1
 
@@ -93,16 +89,17 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error("--episodes must be at least 1")
-    model, env, env_id, config = policy_and_env(args.model, args.untrained, args.env, args.config, args.seed, True)
+    model, env, env_id, _ = policy_and_env(args.model, args.untrained, args.env, args.config, args.seed, True)
     if not env.unwrapped.config["safety_filter"]:
         raise SystemExit(f"{env_id}: the env config has safety_filter off; this script compares two filters")
     seeds = [args.seed + i for i in range(args.episodes)]
     result: dict[str, Any] = {"model": args.model, "env": env_id, "episodes": args.episodes, "first_seed": args.seed}
     for name, filt in (("env_filter", SafetyFilter()), ("holding_filter", HoldingFilter())):
         rows = run(model, env, seeds, filt)
-        result[name] = {**summary(rows), "episodes": rows}
-        rates = ", ".join(f"{k} {100 * v:.1f} %" for k, v in summary(rows).items())
-        print(f"{env_id} {name}: {rates}")
+        rates = summary(rows)
+        result[name] = {**rates, "episodes": rows}
+        line = ", ".join(f"{k} {100 * v:.1f} %" for k, v in rates.items())
+        print(f"{env_id} {name}: {line}")
     pairs = zip(result["env_filter"]["episodes"], result["holding_filter"]["episodes"], strict=True)
     changed = [{"seed": a["seed"], "env_filter": a["outcome"], "holding_filter": b["outcome"]}
                for a, b in pairs if a["outcome"] != b["outcome"]]  # fmt: skip

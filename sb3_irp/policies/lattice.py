@@ -262,15 +262,21 @@ class LatticePolicy(ReferencePolicy):
             return None
         return np.clip(a, -1.0, 1.0)
 
+    def decide(self, world: World, spec: WorldSpec, cands: np.ndarray) -> tuple[np.ndarray, int]:
+        """The chosen action ``[4]`` among ``cands [N, 4]`` and its index: :meth:`score` with the margins, and
+        where no plan keeps them, against the participants' own boxes (the same rollouts); then :func:`select`."""
+        h = world["others"].shape[1] - 1
+        s = self.score(world, spec, cands)
+        if not (s.first_end >= h).any():  # no plan keeps the margins: keep at least clear of the boxes themselves
+            s = self.score(world, spec, cands, margins=False, egos=s.egos)
+        k = select(s.returns, s.first_end, h)
+        return s.actions[k], k
+
     def act(self, world: World, spec: WorldSpec) -> np.ndarray:
         cands = self.candidates(world, spec)
         keep = self.continuation(world, spec) if self.keep_plan else None
         if keep is not None:
             cands = np.concatenate([cands, keep[None]], axis=0)
-        h = world["others"].shape[1] - 1
-        s = self.score(world, spec, cands)
-        if not (s.first_end >= h).any():  # no plan keeps the margins: keep at least clear of the boxes themselves
-            s = self.score(world, spec, cands, margins=False, egos=s.egos)
-        a = s.actions[select(s.returns, s.first_end, h)]
+        a, _ = self.decide(world, spec, cands)
         self._goal = np.asarray(goal_of(a, world, spec), dtype=np.float64)
         return a
