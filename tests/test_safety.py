@@ -156,3 +156,42 @@ def test_rp_keeps_the_goals_the_filter_rejected_and_fits_its_critic_at_them():
     model.critic.forward = lambda obs, act: (seen.append(obs.shape[0]), forward(obs, act))[1]
     model.train(gradient_steps=2, batch_size=16)
     assert seen[:1] == [16 + 8] and th.isfinite(th.as_tensor(model.logger.name_to_value["train/critic_loss"]))
+
+
+def test_the_rejected_goals_are_saved_with_the_replay_buffer_and_restored_on_load(tmp_path):
+    """``save_replay_buffer`` writes the side buffer of rejected goals into the buffer's file and
+    ``load_replay_buffer`` restores it, row for row, so a resumed run fits ``Q`` at the same rejected goals;
+    a model that keeps none ignores it, and a file without one leaves the side buffer empty with a warning."""
+    from sb3_irp.zoo.algos import register_algorithms
+
+    rp = register_algorithms()["rp"]
+
+    def make(k: int):
+        env = gym.make("irp-obstacles-v0", config={**FAST, "safety_filter": True, "action": "goal"})
+        kwargs = dict(learning_starts=10_000, buffer_size=400, batch_size=16, seed=3, horizon=3.0)
+        return rp("MlpPolicy", env, rejected_goals=k, **kwargs)
+
+    model = make(8)
+    model.learn(120)
+    side = model._rejected.buffer
+    assert side.size() > 0
+    path = tmp_path / "buffer.pkl"
+    model.save_replay_buffer(path)
+
+    resumed = make(8)
+    assert resumed._rejected.size() == 0
+    resumed.load_replay_buffer(path)
+    got = resumed._rejected.buffer
+    assert got is not side and got.size() == side.size() and got.pos == side.pos
+    for name in ("observations", "actions", "world_ego", "world_others", "world_mask", "world_road"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(side, name))
+    assert resumed.replay_buffer.size() == model.replay_buffer.size()
+    rows = resumed._rejected.sample(4, resumed._first_step)
+    assert rows.actions.shape == (4, 4)
+
+    plain = make(0)
+    plain.load_replay_buffer(path)  # a side buffer it does not keep: ignored
+    assert plain._rejected is None and plain.replay_buffer.size() == model.replay_buffer.size()
+    plain.save_replay_buffer(tmp_path / "plain.pkl")
+    with pytest.warns(UserWarning, match="no rejected goals"):
+        make(8).load_replay_buffer(tmp_path / "plain.pkl")

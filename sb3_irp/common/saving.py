@@ -16,7 +16,7 @@ import io
 import json
 import os
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -102,25 +102,31 @@ def _capacity_arrays(buffer: ReplayBuffer) -> list[str]:
     ]
 
 
-def save_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike | io.BufferedIOBase) -> None:
-    """Write the filled rows of ``buffer`` (and its bookkeeping) to ``path``, crash-safe.
-
-    The file holds ``{"format", "version", "class", "state", "rows", "trimmed"}``: ``state`` is the buffer's
-    ``__dict__`` with each per-row array cut to its first ``rows`` rows (all of them once the buffer is full).
-    """
+def _compact(buffer: ReplayBuffer) -> dict[str, Any]:
+    """``{"class", "state", "rows", "trimmed"}`` of ``buffer``: its ``__dict__`` with each per-row array cut to
+    the first ``rows`` rows (all of them once the buffer is full)."""
     rows = _filled_rows(buffer)
     trimmed = _capacity_arrays(buffer)
     state = dict(vars(buffer))
     for name in trimmed:
         state[name] = state[name][:rows]  # a view: pickle writes only these rows
-    record = {
-        "format": BUFFER_FORMAT,
-        "version": BUFFER_FORMAT_VERSION,
-        "class": type(buffer),
-        "state": state,
-        "rows": rows,
-        "trimmed": trimmed,
-    }
+    return {"class": type(buffer), "state": state, "rows": rows, "trimmed": trimmed}
+
+
+def save_replay_buffer(
+    buffer: ReplayBuffer,
+    path: str | os.PathLike | io.BufferedIOBase,
+    extras: Mapping[str, ReplayBuffer] | None = None,
+) -> None:
+    """Write the filled rows of ``buffer`` (and its bookkeeping) to ``path``, crash-safe.
+
+    The file holds ``{"format", "version", "class", "state", "rows", "trimmed", "extras"}``: ``state`` is the
+    buffer's ``__dict__`` with each per-row array cut to its first ``rows`` rows (all of them once the buffer
+    is full); ``extras`` maps a name to another buffer of the same model stored the same way (IRP's side
+    buffer of rejected goals), so that one file resumes all of a model's training data.
+    """
+    record = {"format": BUFFER_FORMAT, "version": BUFFER_FORMAT_VERSION, **_compact(buffer)}
+    record["extras"] = {name: _compact(extra) for name, extra in (extras or {}).items()}
     if _is_path(path):
         save_pickle(path, record)
     else:
@@ -130,8 +136,6 @@ def save_replay_buffer(buffer: ReplayBuffer, path: str | os.PathLike | io.Buffer
 
 
 def _restore(record: dict[str, Any], where: str) -> ReplayBuffer:
-    if record.get("version") != BUFFER_FORMAT_VERSION:
-        raise InputError(f"{where}: replay buffer format version {record.get('version')!r} is not supported")
     cls, state, rows = record["class"], dict(record["state"]), int(record["rows"])
     if not (isinstance(cls, type) and issubclass(cls, ReplayBuffer)):
         raise InputError(f"{where} holds a {cls!r}, not a replay buffer")
@@ -148,8 +152,9 @@ def _restore(record: dict[str, Any], where: str) -> ReplayBuffer:
     return buffer
 
 
-def read_replay_buffer(path: str | os.PathLike | io.BufferedIOBase) -> ReplayBuffer:
-    """The buffer stored at ``path`` (compact file or a plain pickled SB3 buffer); one-line errors."""
+def read_replay_buffers(path: str | os.PathLike | io.BufferedIOBase) -> tuple[ReplayBuffer, dict[str, ReplayBuffer]]:
+    """The buffer stored at ``path`` (compact file or a plain pickled SB3 buffer) and the named extra buffers
+    stored with it (none in a plain pickle or a file written without them); one-line errors."""
     where = os.fsdecode(path) if _is_path(path) else "replay buffer file"
     if _is_path(path):
         obj = load_pickle(path, "replay buffer file")
@@ -158,21 +163,34 @@ def read_replay_buffer(path: str | os.PathLike | io.BufferedIOBase) -> ReplayBuf
 
         obj = pickle.load(path)
     if isinstance(obj, dict) and obj.get("format") == BUFFER_FORMAT:
-        return _restore(obj, where)
+        if obj.get("version") != BUFFER_FORMAT_VERSION:
+            raise InputError(f"{where}: replay buffer format version {obj.get('version')!r} is not supported")
+        extras = obj.get("extras") or {}
+        return _restore(obj, where), {name: _restore(rec, f"{where} ({name})") for name, rec in extras.items()}
     if isinstance(obj, ReplayBuffer):
-        return obj
+        return obj, {}
     raise InputError(f"{where} holds a {type(obj).__name__}, not a replay buffer")
 
 
-def load_replay_buffer(model: Any, path: str | os.PathLike | io.BufferedIOBase) -> ReplayBuffer:
+def read_replay_buffer(path: str | os.PathLike | io.BufferedIOBase) -> ReplayBuffer:
+    """The buffer stored at ``path`` (compact file or a plain pickled SB3 buffer), without its extras."""
+    return read_replay_buffers(path)[0]
+
+
+def load_replay_buffer(
+    model: Any, path: str | os.PathLike | io.BufferedIOBase
+) -> tuple[ReplayBuffer, dict[str, ReplayBuffer]]:
     """Read the buffer at ``path``, check that it fits ``model`` and make it the model's replay buffer.
+
+    Returns the buffer and the extra buffers stored with it (:func:`save_replay_buffer`'s ``extras``), which
+    the model restores itself (moved to its device here).
 
     Checks: the class is the model's ``replay_buffer_class`` (or a subclass; e.g. IRP needs a
     ``WorldReplayBuffer``, which a plain DDPG buffer is not), the observation and action shapes match, and
     the model's own ``_check_replay_buffer(buffer, where)`` when it has one (IRP: the world shapes).
     """
     where = os.fsdecode(path) if _is_path(path) else "replay buffer file"
-    buffer = read_replay_buffer(path)
+    buffer, extras = read_replay_buffers(path)
     expected = getattr(model, "replay_buffer_class", None) or ReplayBuffer
     if not isinstance(buffer, expected):
         raise InputError(
@@ -196,4 +214,39 @@ def load_replay_buffer(model: Any, path: str | os.PathLike | io.BufferedIOBase) 
         buffer.timeouts = np.zeros_like(buffer.dones)
     buffer.device = model.device
     model.replay_buffer = buffer
-    return buffer
+    for extra in extras.values():
+        extra.device = model.device
+    return buffer, extras
+
+
+class CrashSafeSaving:
+    """Mixin for SB3 off-policy algorithms: crash-safe ``save``, compact ``save_replay_buffer`` /
+    ``load_replay_buffer`` (the functions above); put it before the SB3 algorithm in the bases.
+
+    A subclass that keeps training data beside its replay buffer names it in :meth:`_replay_extras` and takes
+    it back in :meth:`_restore_replay_extras`; both buffers then travel in one file.
+    """
+
+    replay_buffer: ReplayBuffer | None
+
+    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
+        """SB3's ``save``, written to a temporary file and renamed onto ``<path>.zip`` when complete."""
+        save_model(super().save, path, exclude=exclude, include=include)  # type: ignore[misc]
+
+    def save_replay_buffer(self, path: Any) -> None:
+        """The filled rows of the buffer (and of :meth:`_replay_extras`) only, crash-safe."""
+        assert self.replay_buffer is not None, "The replay buffer is not defined"
+        save_replay_buffer(self.replay_buffer, path, extras=self._replay_extras())
+
+    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
+        """A buffer of :meth:`save_replay_buffer` (or SB3's plain pickle), checked against this model
+        (one-line :class:`InputError` otherwise; ``truncate_last_traj`` is for SB3's HER only)."""
+        _, extras = load_replay_buffer(self, path)
+        self._restore_replay_extras(extras, os.fsdecode(path) if _is_path(path) else "replay buffer file")
+
+    def _replay_extras(self) -> dict[str, ReplayBuffer]:
+        """Buffers saved with the replay buffer, by name (none here)."""
+        return {}
+
+    def _restore_replay_extras(self, extras: dict[str, ReplayBuffer], where: str) -> None:
+        """Take back the buffers :meth:`_replay_extras` saved (``where`` names the file in errors)."""

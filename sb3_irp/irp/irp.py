@@ -43,7 +43,7 @@ from sb3_irp.irp.counterfactual import (
     with_rows,
 )
 from sb3_irp.irp.guidance import GUIDE_SAMPLERS, GUIDE_TARGETS, best_candidates, guidance_loss, lane_actions
-from sb3_irp.irp.rejected import RejectedGoals
+from sb3_irp.irp.rejected import REJECTED_EXTRA, RejectedGoals
 from sb3_irp.irp.targets import (
     BOOTSTRAP_FLOORS,
     INPUT_INFLATIONS,
@@ -102,7 +102,7 @@ def world_features(world: dict[str, np.ndarray], spec: WorldSpec) -> np.ndarray:
     return observe(ego, others[..., 0, :], mask, road, spec, *covs)
 
 
-class IRP(DDPG):
+class IRP(saving.CrashSafeSaving, DDPG):
     """DDPG with reward prediction in the critic target (paper Sec. 3).
 
     :param prediction: ``"rp"`` (roll the plan of ``a_t`` forward, Eq. rp_4) or ``"irp"`` (re-plan
@@ -485,10 +485,6 @@ class IRP(DDPG):
         return [*super()._excluded_save_params(), *excluded]
 
     # ------------------------------------------------------------------ save / load
-    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
-        """SB3's ``save``, written to a temporary file and renamed onto ``<path>.zip`` when complete."""
-        saving.save_model(super().save, path, exclude=exclude, include=include)
-
     @classmethod
     def load(cls, path: Any, env: GymEnv | None = None, *args: Any, **kwargs: Any) -> Any:  # type: ignore[override]
         """SB3's ``load``, after checking that ``path`` is a complete IRP model (one-line :class:`InputError`
@@ -504,15 +500,25 @@ class IRP(DDPG):
                 )
         return super().load(path, env, *args, **kwargs)
 
-    def save_replay_buffer(self, path: Any) -> None:
-        """The filled part of the buffer, crash-safe (:func:`sb3_irp.common.saving.save_replay_buffer`)."""
-        assert self.replay_buffer is not None, "The replay buffer is not defined"
-        saving.save_replay_buffer(self.replay_buffer, path)
+    def _replay_extras(self) -> dict[str, ReplayBuffer]:
+        """The side buffer of rejected goals (``rejected_goals > 0``), saved in the replay buffer's file."""
+        return {REJECTED_EXTRA: self._rejected.buffer} if self._rejected is not None else {}
 
-    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
-        """Load a buffer written by :meth:`save_replay_buffer`; one-line :class:`InputError` when it is not a
-        ``WorldReplayBuffer`` of this model's world shapes (``truncate_last_traj`` is for SB3's HER only)."""
-        saving.load_replay_buffer(self, path)
+    def _restore_replay_extras(self, extras: dict[str, ReplayBuffer], where: str) -> None:
+        """With ``rejected_goals > 0``, the side buffer saved with the replay buffer; a file without one (saved
+        with ``rejected_goals=0``, or by SB3) leaves it empty, with a warning. A side buffer in the file is
+        ignored when this model keeps none."""
+        if self._rejected is None:
+            return
+        side = extras.get(REJECTED_EXTRA)
+        if side is None:
+            warnings.warn(
+                f"{where} holds no rejected goals (saved with rejected_goals=0?): the side buffer starts empty",
+                stacklevel=3,
+            )
+            return
+        self._check_replay_buffer(side, f"{where} (rejected goals)")
+        self._rejected.buffer = side
 
     def _check_replay_buffer(self, buffer: ReplayBuffer, where: str) -> None:
         if not isinstance(buffer, WorldReplayBuffer):

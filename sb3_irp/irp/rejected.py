@@ -14,8 +14,9 @@ which the world model predicts for an action the env did not execute
 ``s_t``, in a side buffer of its own, and ``IRP(rejected_goals=K)`` adds ``K`` rows drawn uniformly from
 it to every critic update: ``Q`` is fitted at the goals the actor proposes where they are unsafe, to the
 target that sees them collide. The main buffer (and so ``critic_error`` and the stored episodes) is
-unchanged. The side buffer is not saved with the model or with ``save_replay_buffer``: a resumed run
-starts it empty.
+unchanged. ``save_replay_buffer`` writes the side buffer into the same file (under
+:data:`REJECTED_EXTRA`) and ``load_replay_buffer`` restores it, so a resumed run keeps its rejected goals;
+``save`` (the model zip) holds neither buffer, as in SB3.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ from gymnasium import spaces
 
 from sb3_irp.irp.buffer import WorldReplayBuffer, WorldReplayBufferSamples
 from sb3_irp.irp.counterfactual import FirstStep, rows_at_actions
+
+#: the name of the side buffer among the extras of a saved replay-buffer file
+REJECTED_EXTRA = "rejected_goals"
 
 
 class RejectedGoals:

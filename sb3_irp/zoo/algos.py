@@ -68,7 +68,7 @@ def _buffer_capacity(model: Any) -> int:
     return int(model.buffer_size)
 
 
-class ZooAlgorithm:
+class ZooAlgorithm(saving.CrashSafeSaving):
     """Mixin for the zoo classes; put it before the SB3 algorithm in the bases."""
 
     zoo_name: ClassVar[str] = ""
@@ -121,19 +121,6 @@ class ZooAlgorithm:
         if not np.all(np.isfinite(buffer_action)):
             raise PolicyDivergedError(policy_nan_message(getattr(self, "learning_rate", None)))
         return action, buffer_action
-
-    def save(self, path: Any, exclude: Any = None, include: Any = None) -> None:
-        """SB3's ``save`` into a temporary file, renamed onto ``<path>.zip`` when complete."""
-        saving.save_model(super().save, path, exclude=exclude, include=include)  # type: ignore[misc]
-
-    def save_replay_buffer(self, path: Any) -> None:
-        """The filled rows of the buffer only, crash-safe (:mod:`sb3_irp.common.saving`)."""
-        assert self.replay_buffer is not None, "The replay buffer is not defined"  # type: ignore[attr-defined]
-        saving.save_replay_buffer(self.replay_buffer, path)  # type: ignore[attr-defined]
-
-    def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
-        """A buffer of :meth:`save_replay_buffer` (or SB3's plain pickle), checked against this model."""
-        saving.load_replay_buffer(self, path)
 
     @classmethod
     def load(cls, path: Any, env: Any = None, *args: Any, **kwargs: Any) -> Any:
