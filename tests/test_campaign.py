@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,12 @@ def kept_models_ok(root: Path) -> None:
         assert ("model" in data) == keeps, path
         if keeps:
             assert (path.parent / data["model"]).resolve() == (root / "models" / f"ddpg-{ENV}.zip").resolve()
+        # committed files name no folder of the machine that ran the cell
+        assert str(root) not in path.read_text(), path
+        assert not os.path.isabs(data["evaluation"]["model"]), path
+    with zipfile.ZipFile(root / "models" / f"ddpg-{ENV}.zip") as kept:
+        assert str(root).encode() not in kept.read("data")
+        assert json.loads(kept.read("data"))["tensorboard_log"] is None
 
 
 def write_campaign(path: Path, output: str, **changes) -> Path:

@@ -47,6 +47,7 @@ from sb3_irp.campaign.cells import (
 from sb3_irp.campaign.spec import Campaign
 from sb3_irp.campaign.worker import CURVE_COLUMNS
 from sb3_irp.common.io import atomic_write, write_text
+from sb3_irp.common.saving import without_run_folder
 
 #: a progress file not refreshed for this long belongs to a cell that is no longer running
 PROGRESS_STALE_S = 60.0
@@ -118,20 +119,31 @@ def write_campaign_info(campaign: Campaign, cells: list[Cell]) -> None:
         write_text(out / ".gitignore", ignore)
 
 
+def portable_path(path: str, root: Path) -> str:
+    """``path`` relative to ``root`` when it lies inside it (e.g. ``scratch/<method>/<env>/seed<k>/...``), else
+    its file name: a result file that is committed names no folder of the machine that ran the cell."""
+    inside = os.path.relpath(os.path.abspath(path), os.path.abspath(root))
+    return Path(inside).as_posix() if not inside.startswith(os.pardir) else Path(path).name
+
+
 def write_result(campaign: Campaign, cell: Cell, result: dict[str, Any], commit: str) -> dict[str, Any]:
-    """The kept model (if the campaign keeps this cell's), the cell's curve CSV, then its result JSON (each
-    atomically); returns the JSON's content."""
+    """The kept model (if the campaign keeps this cell's; without its run folder,
+    :func:`~sb3_irp.common.saving.without_run_folder`), the cell's curve CSV, then its result JSON (each
+    atomically; the evaluated model's path relative to the campaign's output); returns the JSON's content."""
     curve = result["curve"]
     kept = campaign.kept_model(cell.definition)
     if kept is not None and result.get("model_zip") is not None:
         kept.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(kept) as f:
-            f.write(result["model_zip"])
+            f.write(without_run_folder(result["model_zip"]))
     lines = [",".join(CURVE_COLUMNS)]
     lines += [",".join(repr(curve[c][i]) for c in CURVE_COLUMNS) for i in range(len(curve["env_steps"]))]
     path = result_path(campaign.output, cell)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_text(curve_path(campaign.output, cell), "\n".join(lines) + "\n")
+    evaluation = dict(result["evaluation"])
+    if isinstance(evaluation.get("model"), str):
+        evaluation["model"] = portable_path(evaluation["model"], campaign.output)
     data = {
         "hash": cell.hash,
         "cell": cell.definition,
@@ -141,7 +153,7 @@ def write_result(campaign: Campaign, cell: Cell, result: dict[str, Any], commit:
         "evaluate_s": result["evaluate_s"],
         "host": result["host"],
         "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "evaluation": result["evaluation"],
+        "evaluation": evaluation,
         "curve": curve,
     }
     if kept is not None and result.get("model_zip") is not None:

@@ -88,6 +88,27 @@ def read_model_data(path: str | os.PathLike) -> dict[str, Any]:
     return data
 
 
+def without_run_folder(model_zip: bytes) -> bytes:
+    """The saved SB3 model ``model_zip`` (a zip's bytes) with ``tensorboard_log`` in its ``data`` record set to
+    null, every other member copied unchanged.
+
+    SB3 saves the TensorBoard folder of the run that trained a model, a path of that machine; a model that is
+    shared (committed, sent to another machine) should not carry it. ``load(..., tensorboard_log=...)`` sets
+    it again for a run that continues training.
+    """
+    with zipfile.ZipFile(io.BytesIO(model_zip)) as src:
+        data = json.loads(src.read("data"))
+        if data.get("tensorboard_log") is None:
+            return model_zip
+        data["tensorboard_log"] = None
+        out = io.BytesIO()
+        with zipfile.ZipFile(out, "w") as dst:
+            for item in src.infolist():
+                body = json.dumps(data, indent=4).encode() if item.filename == "data" else src.read(item)
+                dst.writestr(item, body)
+    return out.getvalue()
+
+
 # --------------------------------------------------------------------------------------------- replay buffers
 def _filled_rows(buffer: ReplayBuffer) -> int:
     return int(buffer.buffer_size if buffer.full else buffer.pos)
