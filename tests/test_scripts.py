@@ -659,3 +659,45 @@ def test_holding_filter_offers_the_continuation_of_its_replacement_until_a_propo
     filt.lattice.candidates = grid
     passed, filtered = filt(world, spec, first)
     assert not filtered and np.array_equal(passed, first) and filt.lattice._goal is None
+
+
+def test_lookahead_filter_rejects_a_plan_that_leaves_no_free_goal_a_decision_later():
+    """research/filter_hold.py's lookahead filter: ``next_world`` shifts the predictions by one step and extends
+    them at constant velocity; a plan into a wall of parked cars 16 m ahead is a dead end a decision later
+    (so is braking: the grid has no 1.4-s stop), 18 m ahead braking is not; a safe proposal that is a dead end
+    is replaced by a candidate that is none; the margin filter rejects a plan the own boxes let pass."""
+    from test_policies import ROAD3, SPEC, ego_state, make_world
+    from test_safety import keep_lane
+
+    from envs.safety import SafetyFilter
+    from sb3_irp.policies import action_of
+    from sb3_irp.world.layout import OTH_S
+
+    module = load_script("filter_hold.py")
+    wall = lambda x: make_world(ego_state(), [(x, -4.0, 0.0), (x, 0.0, 0.0), (x, 4.0, 0.0)], ROAD3)  # noqa: E731
+    moving = make_world(ego_state(), [(30.0, 0.0, 5.0)], ROAD3)
+    ahead = module.next_world(moving, ego_state(s=1.4), SPEC)
+    assert ahead["others"].shape == moving["others"].shape and ahead["ego"][0] == np.float32(1.4)
+    np.testing.assert_allclose(ahead["others"][0, :-1], moving["others"][0, 1:])
+    assert ahead["others"][0, -1, OTH_S] == pytest.approx(moving["others"][0, -1, OTH_S] + 5.0 * SPEC.dt)
+
+    filt = module.LookaheadFilter()
+    brake = lambda w: action_of(np.array([[1.5, 0.0, 0.75 * 13.89, 0.0]], dtype=np.float32), w, SPEC)[0]  # noqa: E731
+    assert filt.dead_end(wall(16.0), SPEC, keep_lane(wall(16.0), 13.89)) and filt.dead_end(wall(16.0), SPEC, brake(wall(16.0)))
+    assert (
+        not filt.dead_end(wall(18.0), SPEC, brake(wall(18.0)))
+        and not filt.unsafe(wall(18.0), SPEC, brake(wall(18.0))[None])[0]
+    )
+
+    free = make_world(ego_state(), [], ROAD3)
+    a = keep_lane(free, 13.89)
+    assert filt(free, SPEC, a) == (pytest.approx(a), False)  # neither unsafe nor a dead end: executed unchanged
+    calls: list[np.ndarray] = []
+    filt.dead_end = lambda w, s, x: (calls.append(np.asarray(x)), len(calls) <= 2)[1]  # the proposal and the first pick
+    chosen, replaced = filt(free, SPEC, a)
+    first, _ = SafetyFilter().lattice.decide(free, SPEC, np.concatenate([filt.lattice.candidates(free, SPEC), a[None]]))
+    assert replaced and len(calls) == 3 and np.allclose(calls[1], first) and not np.allclose(chosen, first)
+
+    near = make_world(ego_state(), [(3.0, 2.3, 13.89)], ROAD3)  # beside at 2.3 m: 2-m wide boxes clear, margins not
+    b = keep_lane(near, 13.89)
+    assert not SafetyFilter().unsafe(near, SPEC, b[None])[0] and module.MarginFilter().unsafe(near, SPEC, b[None])[0]
