@@ -158,8 +158,38 @@ def paper_value(method: str, env: str, metric: str) -> float | None:
     return None if row is None else row[PAPER_INDEX[metric]]
 
 
+#: names of the rows of ``campaigns/paper.yml`` that are no zoo algorithm of their own
+ROW_LABELS: dict[str, str] = {
+    "irp_paper": "IRP, the paper's form",
+    "irp_up_paper": "IRP+UP, the paper's form",
+    "ddpg_paper": "Baseline 2 without the filter",
+    "ddpg_nstep": "n-step DDPG",
+}
+
+
 def method_label(method: str) -> str:
-    return f"{ALGO_LABELS[method]} (`{method}`)" if method in ALGO_LABELS else f"`{method}`"
+    label = ALGO_LABELS.get(method) or ROW_LABELS.get(method)
+    return f"{label} (`{method}`)" if label else f"`{method}`"
+
+
+def glance_table(rows: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
+    """Markdown lines: one row per method, one column per scenario, ``success (collision) · n`` as seed means in %
+    (the README's results table)."""
+    by = {(r["method"], r["env"]): r for r in rows}
+    head = ["method", *(f"scenario {i + 1}" for i in range(len(envs)))]
+    out = ["## At a glance", "", "Success % (collision %) as the mean over the seeds done; `n`: seeds. The intervals "
+           "are in the scenario tables below.", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]  # fmt: skip
+    for method in methods:
+        cells = []
+        for env in envs:
+            r = by.get((method, env))
+            if r is None or not r["n"]:
+                cells.append("missing")
+                continue
+            success, collision = r["success_rate_mean"][0], r["collision_rate_mean"][0]
+            cells.append(f"{100 * success:.1f} ({100 * collision:.1f}) · {r['n']}")
+        out.append("| " + " | ".join([method_label(method), *cells]) + " |")
+    return [*out, ""]
 
 
 def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
@@ -174,6 +204,7 @@ def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
         "during training, not final-model evaluations). `n`: cells done / expected.",
         "",
     ]
+    header = list(lines)
     summary: dict[str, Any] = {"cells": len(results), "rows": []}
     for env in envs:
         lines += [f"## {scenario_label(env)}", ""]
@@ -201,6 +232,8 @@ def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
             summary["rows"].append(entry)
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
+
+    lines[len(header) : len(header)] = glance_table(summary["rows"], methods, envs)
 
     lines += ["## Probability of improvement, neighbouring pairs of the paper's order", "",
               "P(X > Y) averaged over the scenarios (collision: lower is better), 95 % stratified bootstrap interval, "

@@ -371,7 +371,11 @@ def test_campaign_table_on_synthetic_cells(tmp_path):
     spec.loader.exec_module(table)
     _synthetic(tmp_path)
     assert table.main([str(tmp_path), "--reps", "200"]) == 0
-    text = (tmp_path / "table1.md").read_text()
+    full = (tmp_path / "table1.md").read_text()
+    glance, text = full.split("\n## Scenario 1", 1)
+    # at a glance: seed means of success (collision), the seeds done; rp has 2 of 3 seeds on scenario 2
+    assert "| Baseline 2 (`ddpg`) | 12.0 (88.0) · 3 | 12.0 (88.0) · 3 |" in glance
+    assert "| RP (`rp`) | 22.0 (78.0) · 3 | 21.0 (79.0) · 2 |" in glance and "| `zero` | 50.0 (50.0) · 1 |" in glance
     rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if line.startswith("| ")}
     # Baseline 2 on scenario 1: success 0.10, 0.12, 0.14 over seeds -> mean 12.0 %, IQM 12.0 %, the paper's 70.95 %
     lines = [line for line in text.splitlines() if line.startswith("| Baseline 2 (`ddpg`)")]
