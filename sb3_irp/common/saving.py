@@ -8,6 +8,10 @@
   arrays get their full capacity again with ``np.zeros`` (pages the OS maps on first touch) and only the
   ``n`` filled rows are copied in, so the unused capacity is not resident until training writes it.
   Plain pickles of a whole SB3 ``ReplayBuffer`` (``model.save_replay_buffer`` of stock SB3) still load.
+  Named extra buffers of the same model (IRP's rejected goals) travel in the same file.
+* :class:`CrashSafeSaving`: the mixin that gives an algorithm these ``save`` / ``save_replay_buffer`` /
+  ``load_replay_buffer`` (the zoo classes, IRP).
+* :func:`without_run_folder`: a saved model without the TensorBoard folder of the run that trained it.
 """
 
 from __future__ import annotations
