@@ -33,6 +33,7 @@ RESEARCH = (
     "collisions.py",
     "timeouts.py",
     "filter_hold.py",
+    "train_margin_filter.py",
 )
 
 
@@ -701,3 +702,27 @@ def test_lookahead_filter_rejects_a_plan_that_leaves_no_free_goal_a_decision_lat
     near = make_world(ego_state(), [(3.0, 2.3, 13.89)], ROAD3)  # beside at 2.3 m: 2-m wide boxes clear, margins not
     b = keep_lane(near, 13.89)
     assert not SafetyFilter().unsafe(near, SPEC, b[None])[0] and module.MarginFilter().unsafe(near, SPEC, b[None])[0]
+
+
+def test_train_margin_filter_trains_with_the_margin_check_in_the_env_filter(monkeypatch):
+    """research/train_margin_filter.py: inside the training call, the env's SafetyFilter rejects a plan that keeps
+    clear of the boxes but not of the lattice's margins, and the training gets the script's arguments."""
+    from test_policies import ROAD3, SPEC, ego_state, make_world
+    from test_safety import keep_lane
+
+    import envs.safety
+    from sb3_irp import train
+
+    monkeypatch.setattr(envs.safety.SafetyFilter, "unsafe", envs.safety.SafetyFilter.unsafe)  # restored after
+    near = make_world(ego_state(), [(3.0, 2.3, 13.89)], ROAD3)
+    b = keep_lane(near, 13.89)
+    assert not envs.safety.SafetyFilter().unsafe(near, SPEC, b[None])[0]
+    seen = {}
+
+    def fake_main(argv):
+        seen["argv"] = list(argv)
+        seen["unsafe"] = bool(envs.safety.SafetyFilter().unsafe(near, SPEC, b[None])[0])
+
+    monkeypatch.setattr(train, "main", fake_main)
+    load_script("train_margin_filter.py").main(["--algo", "irp", "-n", "10"])
+    assert seen == {"argv": ["--algo", "irp", "-n", "10"], "unsafe": True}
