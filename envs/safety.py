@@ -40,13 +40,18 @@ class SafetyFilter:
         reference ``lattice`` policy's settings, without its plan continuation: the filter keeps no memory)
     """
 
+    #: check proposals with the lattice's safety margins instead of the participants' own boxes (the env's
+    #: filter: ``False``; ``research/filter_hold.py``'s ``margins`` variant: ``True``)
+    margins: bool = False
+
     def __init__(self, lattice: LatticePolicy | None = None) -> None:
         self.lattice = lattice if lattice is not None else LatticePolicy(keep_plan=False)
 
     def unsafe(self, world: dict[str, Any], spec: WorldSpec, actions: np.ndarray) -> np.ndarray:
         """``[N]`` bool: the plan of each action ``[N, 4]`` collides, leaves the road or misses the goal
-        lane within the horizon under the world model's check (participants' own boxes)."""
-        return self.lattice.score(world, spec, np.asarray(actions, dtype=np.float32), margins=False).collides
+        lane within the horizon under the world model's check (participants' own boxes; with :attr:`margins`,
+        the boxes grown by the lattice's margins)."""
+        return self.lattice.score(world, spec, np.asarray(actions, dtype=np.float32), margins=self.margins).collides
 
     def __call__(self, world: dict[str, Any], spec: WorldSpec, action: np.ndarray) -> tuple[np.ndarray, bool]:
         """The action ``[4]`` to execute and whether it replaced ``action``."""

@@ -120,8 +120,7 @@ class LookaheadFilter(SafetyFilter):
 class MarginFilter(SafetyFilter):
     """The env's filter whose check of the proposal keeps the lattice's safety margins."""
 
-    def unsafe(self, world: dict[str, Any], spec: WorldSpec, actions: np.ndarray) -> np.ndarray:
-        return self.lattice.score(world, spec, np.asarray(actions, dtype=np.float32), margins=True).collides
+    margins = True
 
 
 #: the filters ``--filters`` names, by result key

@@ -713,7 +713,7 @@ def test_train_margin_filter_trains_with_the_margin_check_in_the_env_filter(monk
     import envs.safety
     from sb3_irp import train
 
-    monkeypatch.setattr(envs.safety.SafetyFilter, "unsafe", envs.safety.SafetyFilter.unsafe)  # restored after
+    monkeypatch.setattr(envs.safety.SafetyFilter, "margins", False)  # restored after
     near = make_world(ego_state(), [(3.0, 2.3, 13.89)], ROAD3)
     b = keep_lane(near, 13.89)
     assert not envs.safety.SafetyFilter().unsafe(near, SPEC, b[None])[0]

@@ -39,6 +39,11 @@ def _is_path(path: Any) -> bool:
     return isinstance(path, (str, bytes)) or hasattr(path, "__fspath__")
 
 
+def _buffer_where(path: Any) -> str:
+    """How errors and warnings name a replay-buffer file: its path, or ``replay buffer file`` for a file object."""
+    return os.fsdecode(path) if _is_path(path) else "replay buffer file"
+
+
 def model_zip_path(path: str | os.PathLike) -> Path:
     """The file SB3's ``save(path)`` writes: ``path`` with ``.zip`` appended when it has no suffix."""
     p = Path(os.fsdecode(path))
@@ -180,7 +185,7 @@ def _restore(record: dict[str, Any], where: str) -> ReplayBuffer:
 def read_replay_buffers(path: str | os.PathLike | io.BufferedIOBase) -> tuple[ReplayBuffer, dict[str, ReplayBuffer]]:
     """The buffer stored at ``path`` (compact file or a plain pickled SB3 buffer) and the named extra buffers
     stored with it (none in a plain pickle or a file written without them); one-line errors."""
-    where = os.fsdecode(path) if _is_path(path) else "replay buffer file"
+    where = _buffer_where(path)
     if _is_path(path):
         obj = load_pickle(path, "replay buffer file")
     else:
@@ -214,7 +219,7 @@ def load_replay_buffer(
     ``WorldReplayBuffer``, which a plain DDPG buffer is not), the observation and action shapes match, and
     the model's own ``_check_replay_buffer(buffer, where)`` when it has one (IRP: the world shapes).
     """
-    where = os.fsdecode(path) if _is_path(path) else "replay buffer file"
+    where = _buffer_where(path)
     buffer, extras = read_replay_buffers(path)
     expected = getattr(model, "replay_buffer_class", None) or ReplayBuffer
     if not isinstance(buffer, expected):
@@ -267,7 +272,7 @@ class CrashSafeSaving:
         """A buffer of :meth:`save_replay_buffer` (or SB3's plain pickle), checked against this model
         (one-line :class:`InputError` otherwise; ``truncate_last_traj`` is for SB3's HER only)."""
         _, extras = load_replay_buffer(self, path)
-        self._restore_replay_extras(extras, os.fsdecode(path) if _is_path(path) else "replay buffer file")
+        self._restore_replay_extras(extras, _buffer_where(path))
 
     def _replay_extras(self) -> dict[str, ReplayBuffer]:
         """Buffers saved with the replay buffer, by name (none here)."""
