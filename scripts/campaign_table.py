@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_irp.campaign.cells import read_curve_csv
 from sb3_irp.common.io import save_figure, write_text
 from sb3_irp.zoo import ALGO_LABELS, SCENARIOS, ZOO_ALGOS
 from sb3_irp.zoo.paper import PAPER_ORDER, PAPER_TABLE_1
@@ -58,7 +59,8 @@ def _rliable():
 
 # ------------------------------------------------------------------------------------------------ loading
 def load_cells(out: Path) -> tuple[list[dict[str, Any]], list[str]]:
-    """The parsed result files under ``out/cells`` and a note for each one that does not parse."""
+    """The parsed result files under ``out/cells``, each with its learning curve (``"curve"``) read from the
+    ``seed<k>.curve.csv`` beside it, and a note for each file that does not parse."""
     results, notes = [], []
     for path in sorted((out / "cells").glob("*/*/seed*.json")):
         if path.name.endswith(".failed.json"):
@@ -69,6 +71,11 @@ def load_cells(out: Path) -> tuple[list[dict[str, Any]], list[str]]:
         except (OSError, ValueError, KeyError, TypeError) as exc:
             notes.append(f"{path}: not a cell result ({type(exc).__name__}), skipped")
             continue
+        try:
+            data["curve"] = read_curve_csv(path.with_name(f"{path.stem}.curve.csv"))
+        except ValueError as exc:
+            notes.append(f"{exc}: the cell's learning curve is left out of the figure")
+            data["curve"] = {}
         results.append(data)
     return results, notes
 

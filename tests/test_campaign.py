@@ -20,7 +20,7 @@ import yaml
 
 from sb3_irp.campaign import expand_cells, load_campaign
 from sb3_irp.campaign.__main__ import main
-from sb3_irp.campaign.cells import result_path
+from sb3_irp.campaign.cells import CURVE_COLUMNS, curve_csv, read_curve_csv, result_path
 from sb3_irp.campaign.runner import estimate_s, git_commit
 
 REPO = Path(__file__).resolve().parent.parent
@@ -74,7 +74,8 @@ def metrics_of(out: Path) -> dict[str, tuple]:
     for path in sorted((out / "cells").glob("*/*/seed*.json")):
         data = json.loads(path.read_text())
         ev = {k: v for k, v in data["evaluation"].items() if k not in ("model", "output")}
-        found[str(path.relative_to(out))] = (data["hash"], json.dumps(ev, sort_keys=True), json.dumps(data["curve"]))
+        curve = read_curve_csv(path.with_name(f"{path.stem}.curve.csv"))
+        found[str(path.relative_to(out))] = (data["hash"], json.dumps(ev, sort_keys=True), json.dumps(curve))
     return found
 
 
@@ -239,10 +240,13 @@ def test_local_run_writes_complete_cells(local_run):
         assert data["hash"] == cell.hash and data["cell"] == cell.definition
         assert data["commit"] != "" and data["duration_s"] > data["train_s"] > 0
         assert data["evaluation"]["episodes"] == 2 and data["evaluation"]["seeds"] == [20000, 20001]
-        assert data["curve"]["env_steps"] and max(data["curve"]["env_steps"]) <= 200
-        csv = result_path(out, cell).with_name(f"seed{cell.seed}.curve.csv").read_text().splitlines()
+        assert "curve" not in data  # the curve is in the CSV alone
+        csv_path = result_path(out, cell).with_name(f"seed{cell.seed}.curve.csv")
+        csv = csv_path.read_text().splitlines()
         assert csv[0] == "env_steps,avg_reward_per_step,collision_rate,success_rate,metrics_episodes"
-        assert len(csv) == 1 + len(data["curve"]["env_steps"])
+        curve = read_curve_csv(csv_path)
+        assert curve["env_steps"] and max(curve["env_steps"]) <= 200 and len(csv) == 1 + len(curve["env_steps"])
+        assert all(0.0 <= v <= 1.0 for v in curve["success_rate"]) and curve["metrics_episodes"][-1] >= 1
     assert not list(out.rglob("*.tmp-*"))
     assert (out / ".gitignore").read_text().count("scratch/") == 1
     kept_models_ok(out.parent)
@@ -281,6 +285,20 @@ def test_status_and_changed_definition(local_run, tmp_path, capsys):
     assert text.count("would run ddpg/") == 2 and "would run ddpg_control" not in text
 
 
+def test_a_result_without_its_curve_is_corrupt(local_run, tmp_path):
+    from sb3_irp.campaign.cells import CORRUPT, DONE, cell_state
+
+    yml, out = local_run
+    cells = expand_cells(load_campaign(yml))
+    copy = tmp_path / "out"
+    shutil.copytree(out / "cells", copy / "cells")
+    assert [cell_state(copy, c).state for c in cells] == [DONE] * len(cells)
+    result_path(copy, cells[2]).with_name(f"seed{cells[2].seed}.curve.csv").unlink()
+    state = cell_state(copy, cells[2])
+    assert state.state == CORRUPT and "has no learning curve beside it" in state.detail
+    assert [cell_state(copy, c).state for c in cells[:2] + cells[3:]] == [DONE] * (len(cells) - 1)
+
+
 def test_resume_corrupt_and_ray_equal_uninterrupted(local_run, tmp_path, capsys):
     """An interrupted campaign (one cell finished, one result file corrupt, two never run) resumed on a local Ray
     instance (on the local pool without ray) gives exactly the uninterrupted local run's results."""
@@ -290,6 +308,8 @@ def test_resume_corrupt_and_ray_equal_uninterrupted(local_run, tmp_path, capsys)
     kept, corrupt = cells[1], cells[0]  # ddpg_control and ddpg at seed 0: the kept model is re-made by the resume
     result_path(tmp_path / "out", kept).parent.mkdir(parents=True)
     shutil.copy(result_path(out, kept), result_path(tmp_path / "out", kept))
+    curve = result_path(out, kept).with_name(f"seed{kept.seed}.curve.csv")
+    shutil.copy(curve, result_path(tmp_path / "out", kept).with_name(curve.name))
     result_path(tmp_path / "out", corrupt).parent.mkdir(parents=True, exist_ok=True)
     result_path(tmp_path / "out", corrupt).write_text(result_path(out, corrupt).read_text()[:100])  # truncated
     before = result_path(tmp_path / "out", kept).stat().st_mtime_ns
@@ -351,18 +371,37 @@ def _synthetic(out: Path) -> None:
                     "hash": "x",
                     "cell": {"method": method, "env": env, "seed": seed, "kind": "policy" if "policy" in spec else "train"},
                     "evaluation": {"success_rate": success, "collision_rate": 1 - success, "avg_reward_per_step": success / 4},
-                    "curve": {"env_steps": [] if "policy" in spec else steps,
-                              "avg_reward_per_step": [success / 4 * s / 900 for s in steps] if "policy" not in spec else [],
-                              "collision_rate": [1 - success * s / 900 for s in steps] if "policy" not in spec else [],
-                              "success_rate": [success * s / 900 for s in steps] if "policy" not in spec else []},
-                }  # fmt: skip
+                }
+                trained = "policy" not in spec
+                curve = {"env_steps": steps if trained else [],
+                         "avg_reward_per_step": [success / 4 * s / 900 for s in steps] if trained else [],
+                         "collision_rate": [1 - success * s / 900 for s in steps] if trained else [],
+                         "success_rate": [success * s / 900 for s in steps] if trained else [],
+                         "metrics_episodes": [float(s // 50) for s in steps] if trained else []}  # fmt: skip
                 path = out / "cells" / method / env / f"seed{seed}.json"
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(json.dumps(data))
+                path.with_name(f"seed{seed}.curve.csv").write_text(curve_csv(curve))
     info = {"methods": methods, "scenarios": envs, "seeds": seeds, "cells": cells}
     (out / "grids").mkdir()
     (out / "grids" / "synthetic.json").write_text(json.dumps(info))
     (out / "cells" / "irp" / ENV / "seed9.json").write_text("{not json")
+
+
+def test_curve_csv_round_trips_exactly_and_names_a_bad_file(tmp_path):
+    curve = {"env_steps": [63, 143, 30000], "avg_reward_per_step": [0.1974542737007141, -1e-17, float("nan")],
+             "collision_rate": [0.0, 1 / 3, 0.5], "success_rate": [1.0, 2 / 3, 0.25],
+             "metrics_episodes": [1.0, 2.0, 400.0]}  # fmt: skip
+    path = tmp_path / "seed0.curve.csv"
+    path.write_text(curve_csv(curve))
+    back = read_curve_csv(path)
+    assert list(back) == list(CURVE_COLUMNS) and back["env_steps"] == [63, 143, 30000]
+    assert back["collision_rate"] == curve["collision_rate"] and back["success_rate"] == curve["success_rate"]
+    assert back["avg_reward_per_step"][:2] == curve["avg_reward_per_step"][:2] and np.isnan(back["avg_reward_per_step"][2])
+    assert read_curve_csv(tmp_path / "missing.csv") == {c: [] for c in CURVE_COLUMNS}
+    path.write_text(curve_csv(curve).replace("\n143,", "\n143,0.5,"))
+    with pytest.raises(ValueError, match=r"seed0.curve.csv:3: 6 values, expected 5"):
+        read_curve_csv(path)
 
 
 def test_campaign_table_on_synthetic_cells(tmp_path):
@@ -391,6 +430,14 @@ def test_campaign_table_on_synthetic_cells(tmp_path):
     for name in ("fig5.png", "profile.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert np.isfinite(table.interval(np.array([[0.1], [0.2], [0.3]]), "iqm", 100)[1])
+    # the figure's curves come from the CSVs beside the result files; a CSV that does not parse is named
+    results, notes = table.load_cells(tmp_path)
+    ddpg = next(r for r in results if r["cell"]["method"] == "ddpg" and r["cell"]["env"] == ENV and r["cell"]["seed"] == 1)
+    assert ddpg["curve"]["env_steps"] == list(range(0, 1000, 100)) and ddpg["curve"]["success_rate"][-1] == pytest.approx(0.12)
+    (tmp_path / "cells" / "ddpg" / ENV / "seed1.curve.csv").write_text("steps,success\n1,2\n")
+    results, notes = table.load_cells(tmp_path)
+    assert any("seed1.curve.csv: header is not" in n for n in notes)
+    assert next(r for r in results if r["cell"]["method"] == "ddpg" and r["cell"]["seed"] == 1)["curve"] == {}
 
 
 def test_campaign_figures_draw_every_method_of_the_paper_campaign_in_its_own_style():

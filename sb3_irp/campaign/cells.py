@@ -6,8 +6,9 @@ scenario and its default env config (``env_defaults``: the benchmark's keys of `
 scenario's own and highway-env's, so that a changed benchmark invalidates every cell of it), the training
 seed, the budget, the fixed training flags and the evaluation episodes. Its *hash* is the first 16 hex digits
 of the SHA-256 of the definition as canonical JSON. A cell is **done** when
-``OUT/cells/<method>/<env>/seed<k>.json`` exists, parses, and records the same hash; a file that does not parse
-is **corrupt** and one with another hash is **stale**; both are run again.
+``OUT/cells/<method>/<env>/seed<k>.json`` exists, parses, records the same hash and has its learning curve
+``seed<k>.curve.csv`` beside it; a file that does not parse (or lacks its curve) is **corrupt** and one with
+another hash is **stale**; both are run again.
 
 Order: seed-major (all scenarios and methods of the first seed, then the next seed, ...), so that a partial
 campaign is balanced across methods. A reference policy is not trained: its episodes are seeded by the
@@ -150,6 +151,39 @@ def curve_path(output: Path, cell: Cell) -> Path:
     return cell_dir(output, cell) / f"seed{cell.seed}.curve.csv"
 
 
+#: the learning curve's columns, in the order of ``seed<k>.curve.csv`` (env steps, then the rollout scalars of
+#: ``EpisodeMetricsCallback`` logged at those steps)
+CURVE_COLUMNS = ("env_steps", "avg_reward_per_step", "collision_rate", "success_rate", "metrics_episodes")
+
+
+def curve_csv(curve: dict[str, list[float]]) -> str:
+    """The text of a curve CSV: a header of :data:`CURVE_COLUMNS`, then one row per logged step; every value is
+    written with ``repr`` so that :func:`read_curve_csv` gives back the same floats."""
+    lines = [",".join(CURVE_COLUMNS)]
+    lines += [",".join(repr(curve[c][i]) for c in CURVE_COLUMNS) for i in range(len(curve["env_steps"]))]
+    return "\n".join(lines) + "\n"
+
+
+def read_curve_csv(path: Path) -> dict[str, list[float]]:
+    """The columns of a curve CSV (``env_steps`` as int); empty columns when the file is missing, and a
+    ``ValueError`` naming the file when its header is not :data:`CURVE_COLUMNS` or a row does not parse."""
+    curve: dict[str, list[float]] = {c: [] for c in CURVE_COLUMNS}
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        return curve
+    if not lines or tuple(lines[0].split(",")) != CURVE_COLUMNS:
+        raise ValueError(f"{path}: header is not {','.join(CURVE_COLUMNS)}")
+    for n, line in enumerate(lines[1:], start=2):
+        values = line.split(",")
+        if len(values) != len(CURVE_COLUMNS):
+            raise ValueError(f"{path}:{n}: {len(values)} values, expected {len(CURVE_COLUMNS)}")
+        curve["env_steps"].append(int(float(values[0])))
+        for column, value in zip(CURVE_COLUMNS[1:], values[1:]):
+            curve[column].append(float(value))
+    return curve
+
+
 def failed_path(output: Path, cell: Cell) -> Path:
     return cell_dir(output, cell) / f"seed{cell.seed}.failed.json"
 
@@ -175,6 +209,8 @@ def cell_state(output: Path, cell: Cell) -> CellState:
         return CellState(CORRUPT, f"{path} does not parse as a cell result ({type(exc).__name__}: {exc})")
     if recorded != cell.hash:
         return CellState(STALE, f"{path} records another cell definition (hash {recorded}, now {cell.hash})")
+    if not curve_path(output, cell).is_file():
+        return CellState(CORRUPT, f"{path} has no learning curve beside it ({curve_path(output, cell).name})")
     return CellState(DONE, result=result)
 
 

@@ -36,6 +36,7 @@ from sb3_irp.campaign.cells import (
     STALE,
     Cell,
     cell_state,
+    curve_csv,
     curve_path,
     expand_cells,
     failed_path,
@@ -45,7 +46,6 @@ from sb3_irp.campaign.cells import (
     scratch_dir,
 )
 from sb3_irp.campaign.spec import Campaign
-from sb3_irp.campaign.worker import CURVE_COLUMNS
 from sb3_irp.common.io import atomic_write, write_text
 from sb3_irp.common.saving import without_run_folder
 
@@ -129,18 +129,18 @@ def portable_path(path: str, root: Path) -> str:
 def write_result(campaign: Campaign, cell: Cell, result: dict[str, Any], commit: str) -> dict[str, Any]:
     """The kept model (if the campaign keeps this cell's; without its run folder,
     :func:`~sb3_irp.common.saving.without_run_folder`), the cell's curve CSV, then its result JSON (each
-    atomically; the evaluated model's path relative to the campaign's output); returns the JSON's content."""
-    curve = result["curve"]
+    atomically; the evaluated model's path relative to the campaign's output); returns the JSON's content.
+
+    The learning curve is in the CSV alone (:func:`~sb3_irp.campaign.cells.read_curve_csv` reads it back): the
+    JSON holds the cell, its evaluation and its durations."""
     kept = campaign.kept_model(cell.definition)
     if kept is not None and result.get("model_zip") is not None:
         kept.parent.mkdir(parents=True, exist_ok=True)
         with atomic_write(kept) as f:
             f.write(without_run_folder(result["model_zip"]))
-    lines = [",".join(CURVE_COLUMNS)]
-    lines += [",".join(repr(curve[c][i]) for c in CURVE_COLUMNS) for i in range(len(curve["env_steps"]))]
     path = result_path(campaign.output, cell)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_text(curve_path(campaign.output, cell), "\n".join(lines) + "\n")
+    write_text(curve_path(campaign.output, cell), curve_csv(result["curve"]))
     evaluation = dict(result["evaluation"])
     if isinstance(evaluation.get("model"), str):
         evaluation["model"] = portable_path(evaluation["model"], campaign.output)
@@ -154,7 +154,6 @@ def write_result(campaign: Campaign, cell: Cell, result: dict[str, Any], commit:
         "host": result["host"],
         "finished": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "evaluation": evaluation,
-        "curve": curve,
     }
     if kept is not None and result.get("model_zip") is not None:
         data["model"] = os.path.relpath(kept, path.parent)

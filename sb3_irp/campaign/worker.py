@@ -21,12 +21,11 @@ import zipfile
 from pathlib import Path
 from typing import Any, Protocol
 
-from sb3_irp.campaign.cells import TRAIN_FLAGS, canonical_json
+from sb3_irp.campaign.cells import CURVE_COLUMNS, TRAIN_FLAGS, canonical_json
 from sb3_irp.common.io import write_text
 
-#: the rollout scalars of the learning curve (EpisodeMetricsCallback), in the CSV's column order
+#: the rollout scalars of the learning curve (EpisodeMetricsCallback), in the order of ``CURVE_COLUMNS[1:]``
 CURVE_TAGS = ("rollout/avg_reward_per_step", "rollout/collision_rate", "rollout/success_rate", "rollout/metrics_episodes")
-CURVE_COLUMNS = ("env_steps", "avg_reward_per_step", "collision_rate", "success_rate", "metrics_episodes")
 PROGRESS_PERIOD_S = 2.0
 
 
