@@ -47,6 +47,7 @@ import numpy as np
 
 import envs  # noqa: F401  (registers the gymnasium ids)
 from envs.safety import SafetyFilter
+from sb3_irp.common.io import recorded_path
 from sb3_irp.evaluate import add_policy_arguments, policy_and_env, run_episode
 from sb3_irp.policies.common import goal_of
 from sb3_irp.policies.lattice import LatticePolicy
@@ -169,7 +170,8 @@ def main(argv: list[str] | None = None) -> dict:
     if not env.unwrapped.config["safety_filter"]:
         raise SystemExit(f"{env_id}: the env config has safety_filter off; this script compares two filters")
     seeds = [args.seed + i for i in range(args.episodes)]
-    result: dict[str, Any] = {"model": args.model, "env": env_id, "episodes": args.episodes, "first_seed": args.seed}
+    model_path = None if args.model is None else recorded_path(args.model)
+    result: dict[str, Any] = {"model": model_path, "env": env_id, "episodes": args.episodes, "first_seed": args.seed}
     if env.unwrapped.world_spec.dt != 1.0 / env.unwrapped.config["policy_frequency"] and "lookahead" in names:
         raise SystemExit(f"{env_id}: the lookahead filter needs one prediction step per decision")
     for name in names:

@@ -9,7 +9,8 @@ is reset with seed ``--seed + i``. The env is built with the kwargs the model wa
 
 Prints success, collision, off-road and time-out rates (each with its 95 % Wilson interval, ``<outcome>_ci``) and
 average reward per step, writes them (and every episode) atomically to ``--output`` (default ``<model>_eval.json``
-next to the model, ``<policy>_<env>_eval.json`` for a policy), and with ``--gif out.gif`` renders the first
+next to the model, ``<policy>_<env>_eval.json`` for a policy; the model's path relative to the working directory
+when it lies inside it, :func:`~sb3_irp.common.io.recorded_path`), and with ``--gif out.gif`` renders the first
 ``--gif-episodes`` episodes (``render_mode="rgb_array"``) into a GIF.
 
 Examples: ``python -m sb3_irp.evaluate -f logs --algo irp_up --env irp-obstacles-v0 -n 50 --gif irp_up.gif``;
@@ -32,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_irp.common.io import atomic_write
+from sb3_irp.common.io import atomic_write, recorded_path
 from sb3_irp.outcomes import OUTCOMES, episode_outcome
 from sb3_irp.policies import POLICIES, ReferencePolicy, make_policy
 from sb3_irp.zoo import SCENARIOS, ZOO_ALGOS, ZooError, register
@@ -392,7 +393,7 @@ def evaluate(argv: Sequence[str] | None = None) -> dict[str, Any]:
     env.close()
 
     summary = {
-        "model": None if model_path is None else str(model_path),
+        "model": None if model_path is None else recorded_path(model_path),
         "algo": algo,
         **({"policy": args.policy, "policy_params": model.describe()} if args.policy is not None else {}),
         "env": env_id,

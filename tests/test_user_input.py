@@ -264,6 +264,20 @@ def test_atomic_write_keeps_the_old_file_on_error(tmp_path):
     assert path.read_text() == "new"
 
 
+def test_recorded_path_is_relative_inside_the_root_and_as_given_outside(tmp_path, monkeypatch):
+    from sb3_irp.common.io import recorded_path
+
+    root = tmp_path / "repo"
+    (root / "logs").mkdir(parents=True)
+    monkeypatch.chdir(root)
+    assert recorded_path(root / "logs" / "m.zip") == "logs/m.zip"  # absolute, inside the working directory
+    assert recorded_path("logs/./m.zip") == "logs/m.zip"
+    assert recorded_path(str(tmp_path / "other" / "m.zip")) == str(tmp_path / "other" / "m.zip")
+    assert recorded_path("../other/m.zip") == "../other/m.zip"  # outside: kept
+    assert recorded_path(tmp_path / "repo2" / "m.zip") == str(tmp_path / "repo2" / "m.zip")  # a prefix is not inside
+    assert recorded_path(tmp_path / "x" / "m.zip", root=tmp_path) == "x/m.zip"
+
+
 def test_double_sigint_during_a_save_leaves_the_previous_file(tmp_path):
     """Two Ctrl-C while a replay buffer is being pickled: the old file survives whole, no temporary file stays."""
     target = tmp_path / "replay_buffer.pkl"

@@ -188,9 +188,10 @@ def test_enjoy_loads_the_models(trained, capsys):
         assert f"{ENV}.zip" in out
 
 
-def test_evaluate_writes_json_and_gif(trained, tmp_path):
+def test_evaluate_writes_json_and_gif(trained, tmp_path, monkeypatch):
     from sb3_irp.evaluate import evaluate
 
+    monkeypatch.chdir(trained.parent)  # the model lies inside the working directory: recorded relative to it
     gif = tmp_path / "agent.gif"
     out = tmp_path / "eval.json"
     summary = evaluate(
@@ -199,6 +200,7 @@ def test_evaluate_writes_json_and_gif(trained, tmp_path):
     )  # fmt: skip
     data = json.loads(out.read_text())
     assert data["episodes"] == 2 and data["seeds"] == [7, 8] and data["algo"] == "irp_up"
+    assert not os.path.isabs(data["model"]) and (trained.parent / data["model"]).resolve().is_file()
     for key in ("success_rate", "collision_rate", "offroad_rate", "timeout_rate", "avg_reward_per_step"):
         assert key in data and np.isfinite(data[key])
     assert data["env_kwargs"]["config"]["uncertainty"] is True

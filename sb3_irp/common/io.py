@@ -87,3 +87,16 @@ def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> None:
     with atomic_write(final, "wb") as f:
         fig.savefig(f, format=final.suffix.lstrip(".") or "png", dpi=dpi)
     plt.close(fig)
+
+
+def recorded_path(path: str | os.PathLike, root: str | os.PathLike | None = None) -> str:
+    """``path`` as a result file records it: relative to ``root`` (default: the working directory) in POSIX
+    form when it lies inside it, else as given.
+
+    Result files name their inputs relative to where the command ran (the repository root, for the project's
+    own results), so an absolute path typed on one machine does not end up in a file read on another; a
+    path outside ``root`` has no such form and is kept."""
+    given = os.fsdecode(path)
+    base = os.path.abspath(os.fsdecode(root) if root is not None else os.getcwd())
+    inside = os.path.relpath(os.path.abspath(given), base)
+    return Path(inside).as_posix() if inside != os.pardir and not inside.startswith(os.pardir + os.sep) else given
