@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_irp.campaign.cells import read_curve_csv
+from sb3_irp.campaign.cells import curve_of, read_curve_csv
 from sb3_irp.common.io import save_figure, write_text
 from sb3_irp.zoo import ALGO_LABELS, SCENARIOS, ZOO_ALGOS
 from sb3_irp.zoo.paper import PAPER_ORDER, PAPER_TABLE_1
@@ -72,7 +72,7 @@ def load_cells(out: Path) -> tuple[list[dict[str, Any]], list[str]]:
             notes.append(f"{path}: not a cell result ({type(exc).__name__}), skipped")
             continue
         try:
-            data["curve"] = read_curve_csv(path.with_name(f"{path.stem}.curve.csv"))
+            data["curve"] = read_curve_csv(curve_of(path))
         except ValueError as exc:
             notes.append(f"{exc}: the cell's learning curve is left out of the figure")
             data["curve"] = {}

@@ -20,7 +20,7 @@ import yaml
 
 from sb3_irp.campaign import expand_cells, load_campaign
 from sb3_irp.campaign.__main__ import main
-from sb3_irp.campaign.cells import CURVE_COLUMNS, curve_csv, read_curve_csv, result_path
+from sb3_irp.campaign.cells import CURVE_COLUMNS, curve_csv, curve_of, curve_path, read_curve_csv, result_path
 from sb3_irp.campaign.runner import estimate_s, git_commit
 
 REPO = Path(__file__).resolve().parent.parent
@@ -74,7 +74,7 @@ def metrics_of(out: Path) -> dict[str, tuple]:
     for path in sorted((out / "cells").glob("*/*/seed*.json")):
         data = json.loads(path.read_text())
         ev = {k: v for k, v in data["evaluation"].items() if k not in ("model", "output")}
-        curve = read_curve_csv(path.with_name(f"{path.stem}.curve.csv"))
+        curve = read_curve_csv(curve_of(path))
         found[str(path.relative_to(out))] = (data["hash"], json.dumps(ev, sort_keys=True), json.dumps(curve))
     return found
 
@@ -293,7 +293,7 @@ def test_a_result_without_its_curve_is_corrupt(local_run, tmp_path):
     copy = tmp_path / "out"
     shutil.copytree(out / "cells", copy / "cells")
     assert [cell_state(copy, c).state for c in cells] == [DONE] * len(cells)
-    result_path(copy, cells[2]).with_name(f"seed{cells[2].seed}.curve.csv").unlink()
+    curve_path(copy, cells[2]).unlink()
     state = cell_state(copy, cells[2])
     assert state.state == CORRUPT and "has no learning curve beside it" in state.detail
     assert [cell_state(copy, c).state for c in cells[:2] + cells[3:]] == [DONE] * (len(cells) - 1)
@@ -308,8 +308,7 @@ def test_resume_corrupt_and_ray_equal_uninterrupted(local_run, tmp_path, capsys)
     kept, corrupt = cells[1], cells[0]  # ddpg_control and ddpg at seed 0: the kept model is re-made by the resume
     result_path(tmp_path / "out", kept).parent.mkdir(parents=True)
     shutil.copy(result_path(out, kept), result_path(tmp_path / "out", kept))
-    curve = result_path(out, kept).with_name(f"seed{kept.seed}.curve.csv")
-    shutil.copy(curve, result_path(tmp_path / "out", kept).with_name(curve.name))
+    shutil.copy(curve_path(out, kept), curve_path(tmp_path / "out", kept))
     result_path(tmp_path / "out", corrupt).parent.mkdir(parents=True, exist_ok=True)
     result_path(tmp_path / "out", corrupt).write_text(result_path(out, corrupt).read_text()[:100])  # truncated
     before = result_path(tmp_path / "out", kept).stat().st_mtime_ns

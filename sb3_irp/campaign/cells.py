@@ -147,8 +147,13 @@ def result_path(output: Path, cell: Cell) -> Path:
     return cell_dir(output, cell) / f"seed{cell.seed}.json"
 
 
+def curve_of(result_file: Path) -> Path:
+    """The learning-curve CSV beside a result file: ``seed<k>.json`` -> ``seed<k>.curve.csv``."""
+    return Path(result_file).with_name(f"{Path(result_file).stem}.curve.csv")
+
+
 def curve_path(output: Path, cell: Cell) -> Path:
-    return cell_dir(output, cell) / f"seed{cell.seed}.curve.csv"
+    return curve_of(result_path(output, cell))
 
 
 #: the learning curve's columns, in the order of ``seed<k>.curve.csv`` (env steps, then the rollout scalars of
@@ -209,8 +214,9 @@ def cell_state(output: Path, cell: Cell) -> CellState:
         return CellState(CORRUPT, f"{path} does not parse as a cell result ({type(exc).__name__}: {exc})")
     if recorded != cell.hash:
         return CellState(STALE, f"{path} records another cell definition (hash {recorded}, now {cell.hash})")
-    if not curve_path(output, cell).is_file():
-        return CellState(CORRUPT, f"{path} has no learning curve beside it ({curve_path(output, cell).name})")
+    curve = curve_path(output, cell)
+    if not curve.is_file():
+        return CellState(CORRUPT, f"{path} has no learning curve beside it ({curve.name})")
     return CellState(DONE, result=result)
 
 

@@ -46,7 +46,7 @@ from sb3_irp.campaign.cells import (
     scratch_dir,
 )
 from sb3_irp.campaign.spec import Campaign
-from sb3_irp.common.io import atomic_write, write_text
+from sb3_irp.common.io import atomic_write, relative_inside, write_text
 from sb3_irp.common.saving import without_run_folder
 
 #: a progress file not refreshed for this long belongs to a cell that is no longer running
@@ -122,8 +122,8 @@ def write_campaign_info(campaign: Campaign, cells: list[Cell]) -> None:
 def portable_path(path: str, root: Path) -> str:
     """``path`` relative to ``root`` when it lies inside it (e.g. ``scratch/<method>/<env>/seed<k>/...``), else
     its file name: a result file that is committed names no folder of the machine that ran the cell."""
-    inside = os.path.relpath(os.path.abspath(path), os.path.abspath(root))
-    return Path(inside).as_posix() if not inside.startswith(os.pardir) else Path(path).name
+    inside = relative_inside(path, root)
+    return Path(path).name if inside is None else inside
 
 
 def write_result(campaign: Campaign, cell: Cell, result: dict[str, Any], commit: str) -> dict[str, Any]:

@@ -89,14 +89,19 @@ def save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> None:
     plt.close(fig)
 
 
+def relative_inside(path: str | os.PathLike, root: str | os.PathLike) -> str | None:
+    """``path`` relative to ``root`` in POSIX form when it lies inside ``root`` (both made absolute against the
+    working directory), else None."""
+    inside = os.path.relpath(os.path.abspath(os.fsdecode(path)), os.path.abspath(os.fsdecode(root)))
+    return None if inside == os.pardir or inside.startswith(os.pardir + os.sep) else Path(inside).as_posix()
+
+
 def recorded_path(path: str | os.PathLike, root: str | os.PathLike | None = None) -> str:
     """``path`` as a result file records it: relative to ``root`` (default: the working directory) in POSIX
-    form when it lies inside it, else as given.
+    form when it lies inside it (:func:`relative_inside`), else as given.
 
     Result files name their inputs relative to where the command ran (the repository root, for the project's
     own results), so an absolute path typed on one machine does not end up in a file read on another; a
     path outside ``root`` has no such form and is kept."""
-    given = os.fsdecode(path)
-    base = os.path.abspath(os.fsdecode(root) if root is not None else os.getcwd())
-    inside = os.path.relpath(os.path.abspath(given), base)
-    return Path(inside).as_posix() if inside != os.pardir and not inside.startswith(os.pardir + os.sep) else given
+    inside = relative_inside(path, os.getcwd() if root is None else root)
+    return os.fsdecode(path) if inside is None else inside
