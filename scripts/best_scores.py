@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from sb3_irp.common.io import write_text
+from sb3_irp.common.rng import seeded_global_rng
 from sb3_irp.zoo import ALGO_LABELS, SCENARIOS, ZOO_ALGOS
 from sb3_irp.zoo.paper import PAPER_TABLE_1
 from sb3_irp.zoo.tblogs import BEST, FAMILIES, METRICS, WINDOW_TAG, Run, group, load_runs, ordered, tag
@@ -65,7 +66,7 @@ def bootstrap_ci(values: list[float], reps: int, size: float, seed: int = 0) -> 
     if x.size < 2:
         return None
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), seeded_global_rng(seed):
             warnings.simplefilter("ignore")
             from rliable import library as rly
 

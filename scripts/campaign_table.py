@@ -37,6 +37,7 @@ import numpy as np
 
 from sb3_irp.campaign.cells import curve_of, read_curve_csv
 from sb3_irp.common.io import save_figure, write_text
+from sb3_irp.common.rng import seeded_global_rng
 from sb3_irp.zoo import ALGO_LABELS, SCENARIOS, ZOO_ALGOS
 from sb3_irp.zoo.paper import PAPER_ORDER, PAPER_TABLE_1
 from sb3_irp.zoo.tblogs import METRIC_LABELS, METRICS, ordered, scenario_label
@@ -120,7 +121,7 @@ def interval(values: np.ndarray, func: str, reps: int, seed: int = 0) -> tuple[f
     point = float(agg(values))
     if values.shape[0] < 2:
         return point, float("nan"), float("nan")
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), seeded_global_rng(seed):
         warnings.simplefilter("ignore")
         _, ci = rly.get_interval_estimates({"m": values}, lambda x: np.array([agg(x)]), reps=reps,
                                            random_state=np.random.RandomState(seed))  # fmt: skip
@@ -134,7 +135,7 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray, reps: int, seed: in
     point = float(metrics.probability_of_improvement(x, y))
     if min(x.shape[0], y.shape[0]) < 2:
         return point, float("nan"), float("nan")
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), seeded_global_rng(seed):
         warnings.simplefilter("ignore")
         _, ci = rly.get_interval_estimates({"p": (x, y)}, metrics.probability_of_improvement, reps=reps,
                                            random_state=np.random.RandomState(seed))  # fmt: skip
@@ -376,7 +377,7 @@ def plot_profile(out: Path, results: list[dict[str, Any]], methods: list[str], e
         matrix = complete_matrix(results, method, envs, "success_rate")
         if matrix.size == 0:
             continue
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), seeded_global_rng(0):
             warnings.simplefilter("ignore")
             profile, cis = rly.create_performance_profile({method: matrix}, taus, reps=reps)
         color, ls = styles[method]

@@ -439,6 +439,32 @@ def test_campaign_table_on_synthetic_cells(tmp_path):
     assert next(r for r in results if r["cell"]["method"] == "ddpg" and r["cell"]["seed"] == 1)["curve"] == {}
 
 
+def test_campaign_table_is_the_same_on_every_run_and_leaves_the_global_rng_alone(tmp_path):
+    """rliable resamples with NumPy's global RNG whatever ``random_state`` it is given: the table must seed it
+    itself, so that two runs on the same cells write the same intervals, and must restore it after."""
+    spec = importlib.util.spec_from_file_location("campaign_table", REPO / "scripts" / "campaign_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    _synthetic(tmp_path)
+    texts = []
+    for draw in (1, 2):
+        np.random.seed(draw)  # a different global state before each run
+        text, _ = table.build_table(tmp_path, 200)
+        texts.append(text)
+    assert texts[0] == texts[1]
+    values = np.array([[0.1, 0.5], [0.2, 0.9], [0.6, 0.3], [0.4, 0.8]])
+    np.random.seed(7)
+    first = table.interval(values, "mean", 300)
+    after = np.random.get_state()[1].copy()
+    np.random.seed(7)
+    expected_after = np.random.get_state()[1].copy()
+    np.random.rand(5)
+    assert table.interval(values, "mean", 300) == first and np.array_equal(after, expected_after)
+    x, y = values[:3], values[1:] * 0.9
+    assert table.probability_of_improvement(x, y, 300) == table.probability_of_improvement(x, y, 300)
+    assert table.interval(values, "mean", 300, seed=1) != first  # the seed does pick the resamples
+
+
 def test_campaign_figures_draw_every_method_of_the_paper_campaign_in_its_own_style():
     """13 rows (9 trained, 4 reference) are more than matplotlib's 10-colour cycle: no two may share a
     (colour, line style), the paper's five keep their curve colours, and an ``<algo>_paper`` row is its

@@ -205,3 +205,16 @@ def test_best_scores_groups_runs_by_seed():
     row = next(r for r in rows if r["algo"] == "ddpg" and r["env"] == "irp-obstacles-v0")
     assert row["n"] == 2 and row["seeds"] == [0, 1] and row["duplicate_seeds"] == ["0"]
     assert row["per_seed"]["success_rate"] == pytest.approx([0.3, 0.9])
+
+
+def test_best_scores_interval_is_the_same_on_every_run_and_follows_its_seed():
+    """rliable resamples with NumPy's global RNG: bootstrap_ci seeds it, so the interval depends on ``seed``
+    alone, not on whatever the global state was before the call, and leaves that state as it found it."""
+    best = load_script("best_scores.py")
+    values = [0.1, 0.4, 0.2, 0.9]
+    runs = []
+    for draw in (1, 2):
+        np.random.seed(draw)
+        runs.append(best.bootstrap_ci(values, 300, 0.95))
+        assert np.random.rand() == np.random.RandomState(draw).rand()
+    assert runs[0] == runs[1] and runs[0] != best.bootstrap_ci(values, 300, 0.95, seed=1)
