@@ -180,15 +180,15 @@ def method_label(method: str) -> str:
     return f"{label} (`{method}`)" if label else f"`{method}`"
 
 
-def glance_table(rows: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
-    """Markdown lines: one row per method, one column per scenario, ``success (collision) · n`` as seed means in %
-    (the README's results table)."""
+def glance_rows(rows: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
+    """Markdown table lines: one row per method, one column per scenario, ``success (collision) · n`` as seed
+    means in %, and a last column with the mean of those seed means over the scenarios (``missing`` unless the
+    method has every scenario): the table of ``## At a glance`` and of the README's results section."""
     by = {(r["method"], r["env"]): r for r in rows}
-    head = ["method", *(f"scenario {i + 1}" for i in range(len(envs)))]
-    out = ["## At a glance", "", "Success % (collision %) as the mean over the seeds done; `n`: seeds. The intervals "
-           "are in the scenario tables below.", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]  # fmt: skip
+    head = ["method", *(f"scenario {i + 1}" for i in range(len(envs))), f"mean of {len(envs)}"]
+    out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for method in methods:
-        cells = []
+        cells, means = [], []
         for env in envs:
             r = by.get((method, env))
             if r is None or not r["n"]:
@@ -196,8 +196,35 @@ def glance_table(rows: list[dict[str, Any]], methods: list[str], envs: list[str]
                 continue
             success, collision = r["success_rate_mean"][0], r["collision_rate_mean"][0]
             cells.append(f"{100 * success:.1f} ({100 * collision:.1f}) · {r['n']}")
+            means.append((success, collision))
+        if len(means) == len(envs):
+            success, collision = np.mean(means, axis=0)
+            cells.append(f"{100 * success:.1f} ({100 * collision:.1f})")
+        else:
+            cells.append("missing")
         out.append("| " + " | ".join([method_label(method), *cells]) + " |")
-    return [*out, ""]
+    return out
+
+
+def glance_table(rows: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
+    """The ``## At a glance`` section of ``table1.md``: :func:`glance_rows` under a heading and a sentence."""
+    intro = ("Success % (collision %) as the mean over the seeds done; `n`: seeds; the last column averages the "
+             "scenarios' means. The intervals are in the scenario tables below.")  # fmt: skip
+    return ["## At a glance", "", intro, "", *glance_rows(rows, methods, envs), ""]
+
+
+README_START, README_END = "<!-- table1:start -->", "<!-- table1:end -->"
+
+
+def replace_readme_table(text: str, table: list[str], name: str = "README") -> str:
+    """``text`` with the lines between :data:`README_START` and :data:`README_END` replaced by ``table``.
+
+    Raises ValueError naming ``name`` when the two markers are not there once each, in that order."""
+    if text.count(README_START) != 1 or text.count(README_END) != 1 or text.index(README_START) > text.index(README_END):
+        raise ValueError(f"{name}: needs one {README_START} line and, after it, one {README_END} line")
+    head, rest = text.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    return head + README_START + "\n" + "\n".join(table) + "\n" + README_END + tail
 
 
 def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
@@ -399,15 +426,28 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("out", help="the campaign's output folder (holding cells/)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (default: 2000)")
+    p.add_argument("--readme", metavar="PATH", help="also write the at-a-glance table into PATH, between the lines "
+                   f"{README_START} and {README_END}")  # fmt: skip
     args = p.parse_args(argv)
     out = Path(args.out)
     results, _ = load_cells(out)
     if not results:
         print(f"campaign_table.py: error: no cell results under {out / 'cells'}", file=sys.stderr)
         return 2
-    text, _ = build_table(out, args.reps)
-    write_text(out / "table1.md", text)
+    text, summary = build_table(out, args.reps)
     methods, envs, _ = expected_grid(out, results)
+    if args.readme:
+        readme = Path(args.readme)
+        try:
+            updated = replace_readme_table(
+                readme.read_text(encoding="utf-8"), glance_rows(summary["rows"], methods, envs), str(readme)
+            )
+        except (OSError, ValueError) as exc:
+            print(f"campaign_table.py: error: {exc}", file=sys.stderr)
+            return 2
+    write_text(out / "table1.md", text)
+    if args.readme:
+        write_text(readme, updated)
     fig = plot_fig5(out, results, methods, envs, args.reps)
     profile = plot_profile(out, results, methods, envs, args.reps)
     print(f"wrote {out / 'table1.md'}, {fig}, {profile} ({len(results)} cells)")

@@ -439,6 +439,32 @@ def test_campaign_table_on_synthetic_cells(tmp_path):
     assert next(r for r in results if r["cell"]["method"] == "ddpg" and r["cell"]["seed"] == 1)["curve"] == {}
 
 
+def test_campaign_table_writes_the_readme_table_between_its_markers_and_refuses_a_readme_without_them(tmp_path):
+    spec = importlib.util.spec_from_file_location("campaign_table", REPO / "scripts" / "campaign_table.py")
+    table = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(table)
+    _synthetic(tmp_path)
+    (tmp_path / "cells" / "zero" / "irp-traffic-v0" / "seed0.json").unlink()  # zero now lacks scenario 2
+    readme = tmp_path / "README.md"
+    readme.write_text("# R\n\nprose before\n<!-- table1:start -->\n| old | table |\n<!-- table1:end -->\nprose after\n")
+    assert table.main([str(tmp_path), "--reps", "50", "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert text.startswith("# R\n\nprose before\n<!-- table1:start -->\n| method | scenario 1 | scenario 2 | mean of 2 |")
+    assert text.endswith("\n<!-- table1:end -->\nprose after\n") and "| old | table |" not in text
+    block = text.split("<!-- table1:start -->\n", 1)[1].split("\n<!-- table1:end -->", 1)[0]
+    glance = (tmp_path / "table1.md").read_text().split("## At a glance\n\n", 1)[1].split("\n\n", 2)[1]
+    assert block == glance  # the README's table is the table's
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in block.splitlines()}
+    # success 0.1 * rank + 0.02 * seed: ddpg 12.0 % on both scenarios; rp 22.0 and 21.0 (two seeds) -> 21.5
+    assert rows["Baseline 2 (`ddpg`)"].endswith("| 12.0 (88.0) · 3 | 12.0 (88.0) · 3 | 12.0 (88.0) |")
+    assert rows["RP (`rp`)"].endswith("| 21.5 (78.5) |") and rows["`zero`"].endswith("| missing | missing |")
+    for bad in ("no markers\n", "<!-- table1:end -->\n<!-- table1:start -->\n"):
+        readme.write_text(bad)
+        (tmp_path / "table1.md").unlink(missing_ok=True)
+        assert table.main([str(tmp_path), "--reps", "50", "--readme", str(readme)]) == 2
+        assert readme.read_text() == bad and not (tmp_path / "table1.md").exists()
+
+
 def test_campaign_table_is_the_same_on_every_run_and_leaves_the_global_rng_alone(tmp_path):
     """rliable resamples with NumPy's global RNG whatever ``random_state`` it is given: the table must seed it
     itself, so that two runs on the same cells write the same intervals, and must restore it after."""
