@@ -13,6 +13,9 @@ models' evaluations (success rate, collision rate, average reward per time step 
   final models on held-out episodes: the same metrics, not the same estimator;
 * missing cells marked (``n=done/expected``).
 
+Above those tables: the seed means at a glance (success and collision per scenario and averaged over the scenarios)
+and how the other episodes end (time-out, off-road, off its lane at the goal).
+
 For each neighbouring pair of the paper's order (Baseline 1 < Baseline 2 < RP < IRP < IRP+UP), the probability of
 improvement P(X > Y) (rliable: the Mann-Whitney statistic per scenario, averaged over the scenarios; ties count
 1/2; collision rate: lower is better) with its 95 % stratified bootstrap interval, on the seeds each method has
@@ -21,7 +24,11 @@ scenario (rows), mean over seeds with a 95 % bootstrap band of the mean (referen
 dotted). ``profile.png``: rliable's performance profile of the success rate (fraction of runs, seeds x
 scenarios, above each threshold) with 95 % intervals.
 
-    python scripts/campaign_table.py results/campaign [--reps 2000]
+    python scripts/campaign_table.py results/campaign [--reps 2000] [--readme README.md]
+
+``--readme`` writes the at-a-glance table into the README between ``<!-- table1:start -->`` and
+``<!-- table1:end -->``. rliable draws its resamples from NumPy's global RNG; the script seeds it (and restores
+it), so the same cells give the same file on every run.
 """
 
 from __future__ import annotations
@@ -105,9 +112,9 @@ def expected_grid(out: Path, results: list[dict[str, Any]]) -> tuple[list[str], 
 
 
 def scores(results: list[dict[str, Any]], method: str, env: str, metric: str) -> dict[int, float]:
-    """``{seed: value}`` of one metric for one (method, scenario)."""
+    """``{seed: value}`` of one metric for one (method, scenario); a result without that metric is left out."""
     return {int(r["cell"].get("seed", 0)): float(r["evaluation"][metric]) for r in results
-            if r["cell"]["method"] == method and r["cell"]["env"] == env}  # fmt: skip
+            if r["cell"]["method"] == method and r["cell"]["env"] == env and metric in r["evaluation"]}  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------- statistics
@@ -180,37 +187,54 @@ def method_label(method: str) -> str:
     return f"{label} (`{method}`)" if label else f"`{method}`"
 
 
-def glance_rows(rows: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
-    """Markdown table lines: one row per method, one column per scenario, ``success (collision) · n`` as seed
-    means in %, and a last column with the mean of those seed means over the scenarios (``missing`` unless the
-    method has every scenario): the table of ``## At a glance`` and of the README's results section."""
-    by = {(r["method"], r["env"]): r for r in rows}
+def metric_rows(results: list[dict[str, Any]], methods: list[str], envs: list[str], metrics: tuple[str, ...]) -> list[str]:
+    """Markdown table lines: one row per method, one column per scenario, ``m0 % (m1 %, m2 %, ...) · n`` as seed
+    means of the evaluation metrics ``metrics``, and a last column with the mean of those seed means over the
+    scenarios (``missing`` unless the method has every scenario)."""
+
+    def fmt(values: np.ndarray) -> str:
+        rest = ", ".join(f"{100 * v:.1f}" for v in values[1:])
+        return f"{100 * values[0]:.1f} ({rest})"
+
     head = ["method", *(f"scenario {i + 1}" for i in range(len(envs))), f"mean of {len(envs)}"]
     out = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for method in methods:
         cells, means = [], []
         for env in envs:
-            r = by.get((method, env))
-            if r is None or not r["n"]:
+            per_metric = [scores(results, method, env, metric) for metric in metrics]
+            if not per_metric[0] or any(set(m) != set(per_metric[0]) for m in per_metric):
                 cells.append("missing")
                 continue
-            success, collision = r["success_rate_mean"][0], r["collision_rate_mean"][0]
-            cells.append(f"{100 * success:.1f} ({100 * collision:.1f}) · {r['n']}")
-            means.append((success, collision))
-        if len(means) == len(envs):
-            success, collision = np.mean(means, axis=0)
-            cells.append(f"{100 * success:.1f} ({100 * collision:.1f})")
-        else:
-            cells.append("missing")
+            seed_means = np.array([np.mean(list(m.values())) for m in per_metric])
+            cells.append(f"{fmt(seed_means)} · {len(per_metric[0])}")
+            means.append(seed_means)
+        cells.append(fmt(np.mean(means, axis=0)) if len(means) == len(envs) else "missing")
         out.append("| " + " | ".join([method_label(method), *cells]) + " |")
     return out
 
 
-def glance_table(rows: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
+def glance_rows(results: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
+    """Success % (collision %): the table of ``## At a glance`` and of the README's results section."""
+    return metric_rows(results, methods, envs, ("success_rate", "collision_rate"))
+
+
+def glance_table(results: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
     """The ``## At a glance`` section of ``table1.md``: :func:`glance_rows` under a heading and a sentence."""
     intro = ("Success % (collision %) as the mean over the seeds done; `n`: seeds; the last column averages the "
              "scenarios' means. The intervals are in the scenario tables below.")  # fmt: skip
-    return ["## At a glance", "", intro, "", *glance_rows(rows, methods, envs), ""]
+    return ["## At a glance", "", intro, "", *glance_rows(results, methods, envs), ""]
+
+
+FAILURES = ("timeout_rate", "offroad_rate", "off_lane_at_goal_rate")
+
+
+def failure_table(results: list[dict[str, Any]], methods: list[str], envs: list[str]) -> list[str]:
+    """The ``## How the other episodes end`` section: time-out % (off-road %, off lane at the goal %) as seed means.
+    An episode ends in exactly one of these or success or collision, so with the two above they add up to 100 %."""
+    intro = ("Time-out % (off-road %, off its lane at the goal %) as the mean over the seeds done; with success and "
+             "collision above they add up to 100 %. A time-out neither reached the goal nor crashed within the time "
+             "limit: a car too cautious to pass.")  # fmt: skip
+    return ["## How the other episodes end", "", intro, "", *metric_rows(results, methods, envs, FAILURES), ""]
 
 
 README_START, README_END = "<!-- table1:start -->", "<!-- table1:end -->"
@@ -268,7 +292,7 @@ def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
 
-    lines[len(header) : len(header)] = glance_table(summary["rows"], methods, envs)
+    lines[len(header) : len(header)] = glance_table(results, methods, envs) + failure_table(results, methods, envs)
 
     lines += ["## Probability of improvement, neighbouring pairs of the paper's order", "",
               "P(X > Y) averaged over the scenarios (collision: lower is better), 95 % stratified bootstrap interval, "
@@ -434,13 +458,13 @@ def main(argv: list[str] | None = None) -> int:
     if not results:
         print(f"campaign_table.py: error: no cell results under {out / 'cells'}", file=sys.stderr)
         return 2
-    text, summary = build_table(out, args.reps)
+    text, _ = build_table(out, args.reps)
     methods, envs, _ = expected_grid(out, results)
     if args.readme:
         readme = Path(args.readme)
         try:
             updated = replace_readme_table(
-                readme.read_text(encoding="utf-8"), glance_rows(summary["rows"], methods, envs), str(readme)
+                readme.read_text(encoding="utf-8"), glance_rows(results, methods, envs), str(readme)
             )
         except (OSError, ValueError) as exc:
             print(f"campaign_table.py: error: {exc}", file=sys.stderr)

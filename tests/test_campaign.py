@@ -369,7 +369,14 @@ def _synthetic(out: Path) -> None:
                 data = {
                     "hash": "x",
                     "cell": {"method": method, "env": env, "seed": seed, "kind": "policy" if "policy" in spec else "train"},
-                    "evaluation": {"success_rate": success, "collision_rate": 1 - success, "avg_reward_per_step": success / 4},
+                    "evaluation": {
+                        "success_rate": success,
+                        "collision_rate": 1 - success,
+                        "avg_reward_per_step": success / 4,
+                        "timeout_rate": 0.01 * seed,
+                        "offroad_rate": 0.0,
+                        "off_lane_at_goal_rate": 0.0,
+                    },
                 }
                 trained = "policy" not in spec
                 curve = {"env_steps": steps if trained else [],
@@ -414,6 +421,10 @@ def test_campaign_table_on_synthetic_cells(tmp_path):
     # at a glance: seed means of success (collision), the seeds done; rp has 2 of 3 seeds on scenario 2
     assert "| Baseline 2 (`ddpg`) | 12.0 (88.0) · 3 | 12.0 (88.0) · 3 |" in glance
     assert "| RP (`rp`) | 22.0 (78.0) · 3 | 21.0 (79.0) · 2 |" in glance and "| `zero` | 50.0 (50.0) · 1 |" in glance
+    # how the other episodes end: time-out 0.01 * seed -> 1.0 % over seeds 0-2, 0.5 % over rp's seeds 0-1
+    failures = full.split("## How the other episodes end", 1)[1].split("\n## ", 1)[0]
+    assert "| Baseline 2 (`ddpg`) | 1.0 (0.0, 0.0) · 3 | 1.0 (0.0, 0.0) · 3 | 1.0 (0.0, 0.0) |" in failures
+    assert "| RP (`rp`) | 1.0 (0.0, 0.0) · 3 | 0.5 (0.0, 0.0) · 2 | 0.8 (0.0, 0.0) |" in failures
     rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines() if line.startswith("| ")}
     # Baseline 2 on scenario 1: success 0.10, 0.12, 0.14 over seeds -> mean 12.0 %, IQM 12.0 %, the paper's 70.95 %
     lines = [line for line in text.splitlines() if line.startswith("| Baseline 2 (`ddpg`)")]
