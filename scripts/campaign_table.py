@@ -251,8 +251,8 @@ def replace_readme_table(text: str, table: list[str], name: str = "README") -> s
     return head + README_START + "\n" + "\n".join(table) + "\n" + README_END + tail
 
 
-def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
-    results, notes = load_cells(out)
+def build_table(out: Path, results: list[dict[str, Any]], notes: list[str], reps: int = 2000) -> str:
+    """``table1.md``'s text from the cells :func:`load_cells` read under ``out`` (``results``, ``notes``)."""
     methods, envs, expected = expected_grid(out, results)
     lines = [
         "# Table 1: final models on the campaign's evaluation episodes",
@@ -264,7 +264,6 @@ def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
         "",
     ]
     header = list(lines)
-    summary: dict[str, Any] = {"cells": len(results), "rows": []}
     for env in envs:
         lines += [f"## {scenario_label(env)}", ""]
         head = ["method", "n"] + [f"{label} {kind}" for _, label, _ in TABLE_METRICS for kind in ("mean", "IQM")]
@@ -278,17 +277,13 @@ def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
             seeds = scores(results, method, env, "success_rate")
             n_text = f"{len(seeds)}/{n_expected}" if n_expected else str(len(seeds))
             row.append(n_text + (" (missing)" if n_expected and len(seeds) < n_expected else ""))
-            entry: dict[str, Any] = {"env": env, "method": method, "n": len(seeds), "expected": n_expected}
             for metric, _, _ in TABLE_METRICS:
                 values = np.array(list(scores(results, method, env, metric).values()), dtype=np.float64).reshape(-1, 1)
                 for kind in ("mean", "iqm"):
-                    est = interval(values, kind, reps)
-                    entry[f"{metric}_{kind}"] = est
-                    row.append(_fmt(metric, est))
+                    row.append(_fmt(metric, interval(values, kind, reps)))
             for metric, _, _ in TABLE_METRICS:
                 value = paper_value(method, env, metric)
                 row.append("" if value is None else _fmt(metric, (value, float("nan"), float("nan"))))
-            summary["rows"].append(entry)
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
 
@@ -299,7 +294,6 @@ def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
               "on the seeds each method has in every scenario listed.", "",
               "| X vs Y | scenarios | seeds X / Y | success | collision | reward/step |",
               "| --- | --- | --- | --- | --- | --- |"]  # fmt: skip
-    summary["poi"] = []
     present = [m for m in PAPER_ORDER if m in methods]
     for lower, higher in zip(present, present[1:]):
         row = [f"{ALGO_LABELS[higher]} vs {ALGO_LABELS[lower]}"]
@@ -317,13 +311,12 @@ def build_table(out: Path, reps: int = 2000) -> tuple[str, dict[str, Any]]:
                 continue
             sign = 1.0 if higher_is_better else -1.0
             p = probability_of_improvement(sign * x, sign * y, reps)
-            summary["poi"].append({"x": higher, "y": lower, "metric": metric, "estimate": p, "scenarios": shared})
             cells.append(f"{p[0]:.2f}" + ("" if np.isnan(p[1]) else f" [{p[1]:.2f}, {p[2]:.2f}]"))
         row += [str(len(shared)), f"{n_x} / {n_y}", *cells]
         lines.append("| " + " | ".join(row) + " |")
     if notes:
         lines += ["", *(f"- {n}" for n in notes)]
-    return "\n".join(lines) + "\n", summary
+    return "\n".join(lines) + "\n"
 
 
 # ----------------------------------------------------------------------------------------------- figures
@@ -454,11 +447,11 @@ def main(argv: list[str] | None = None) -> int:
                    f"{README_START} and {README_END}")  # fmt: skip
     args = p.parse_args(argv)
     out = Path(args.out)
-    results, _ = load_cells(out)
+    results, notes = load_cells(out)
     if not results:
         print(f"campaign_table.py: error: no cell results under {out / 'cells'}", file=sys.stderr)
         return 2
-    text, _ = build_table(out, args.reps)
+    text = build_table(out, results, notes, args.reps)
     methods, envs, _ = expected_grid(out, results)
     if args.readme:
         readme = Path(args.readme)

@@ -486,7 +486,7 @@ def test_campaign_table_is_the_same_on_every_run_and_leaves_the_global_rng_alone
     texts = []
     for draw in (1, 2):
         np.random.seed(draw)  # a different global state before each run
-        text, _ = table.build_table(tmp_path, 200)
+        text = table.build_table(tmp_path, *table.load_cells(tmp_path), 200)
         texts.append(text)
     assert texts[0] == texts[1]
     values = np.array([[0.1, 0.5], [0.2, 0.9], [0.6, 0.3], [0.4, 0.8]])
